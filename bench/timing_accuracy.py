@@ -5,16 +5,18 @@ a 60 s session of 2 units x 3 sensors at 720 Hz on the sync cable (+87 ppm) and 
 (-63 ppm, wrapping hardware timestamp), run through CycleClock + CameraClock + Synchroniser exactly as
 the service does. Errors are |estimated - true capture time| of every tracker record after a 10 s
 warm-up; ``paired_fraction`` is the fraction of frames after the warm-up paired within 0.7 ms
-(nearest mode). Extra keys: camera clock error, pose-time error with nearest vs interpolate.
+(nearest mode). Extra keys: camera clock error after the same 10 s and after the camera clock's own
+warm-up (``CAMERA_WARMUP_NS``, 25 s: a 60 frames/s device clock needs it, see
+bench/camera_clock_limit.py), pose-time error with nearest vs interpolate.
 The baseline replaces every lower-bound line by a sliding-window least-squares line (same windows).
 
 ``models``, ``baseline_least_squares`` and ``with_1pct_losses_exponential`` are for the first seed;
 the clock models are then run for every seed of ``--seeds`` and ``per_seed`` / ``worst_over_seeds``
 give the tracker and camera errors per seed and the worst p99 over the seeds (the figure to hold
-under 20 us for every model and stream).
+under 20 us for every model and stream: the tracker after 10 s, the camera after its warm-up).
 
 Prints one JSON object; the committed copy is bench/results/timing_accuracy.json.
-Usage: python bench/timing_accuracy.py [--duration-s 60] [--seeds 1,2,3]
+Usage: python bench/timing_accuracy.py [--duration-s 60] [--seeds 1,2,3,4,5,6,7,8]
 """
 
 from __future__ import annotations
@@ -27,9 +29,11 @@ import time
 import numpy as np
 
 from bighand_capture.sim import JITTER_MODELS, SimConfig, error_summary_us, run_pipeline, simulate, with_jitter
+from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS
 
 WARMUP_NS = 10_000_000_000
-_SEED_KEYS = ("error_us_p99", "error_us_max", "camera_error_us_p99", "camera_error_us_max", "paired_fraction")
+_SEED_KEYS = ("error_us_p99", "error_us_max", "camera_error_us_p99", "camera_error_us_max",
+              "camera_error_us_p99_after_camera_warmup", "paired_fraction")
 
 
 def _measure(streams, rr) -> dict[str, float]:
@@ -49,6 +53,10 @@ def _measure(streams, rr) -> dict[str, float]:
     out["camera_error_us_p99"] = cs["error_us_p99"]
     out["camera_error_us_p50"] = cs["error_us_p50"]
     out["camera_error_us_max"] = cs["error_us_max"]
+    mw = cam.true_ns >= cfg.t0_ns + CAMERA_WARMUP_NS
+    cw = error_summary_us(rr.frame_est_ns[mw] - cam.true_ns[mw])
+    out["camera_error_us_p99_after_camera_warmup"] = cw["error_us_p99"]
+    out["camera_error_us_max_after_camera_warmup"] = cw["error_us_max"]
     return out
 
 
@@ -63,7 +71,7 @@ def _pose_time_p99_us(streams, rr) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration-s", type=float, default=60.0)
-    ap.add_argument("--seeds", default="1,2,3", help="comma-separated seeds; the first gives the detailed keys")
+    ap.add_argument("--seeds", default="1,2,3,4,5,6,7,8", help="comma-separated seeds; the first gives the detailed keys")
     ap.add_argument("--seed", type=int, default=None, help="one seed only (same as --seeds N)")
     args = ap.parse_args(argv)
     try:
@@ -106,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         name: {
             "tracker_error_us_p99": max(per_seed[s][name]["error_us_p99"] for s in per_seed),
             "camera_error_us_p99": max(per_seed[s][name]["camera_error_us_p99"] for s in per_seed),
+            "camera_error_us_p99_after_camera_warmup": max(
+                per_seed[s][name]["camera_error_us_p99_after_camera_warmup"] for s in per_seed),
             "paired_fraction_min": min(per_seed[s][name]["paired_fraction"] for s in per_seed),
         }
         for name in JITTER_MODELS
@@ -121,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             "seed": args.seed,
             "seeds": seeds,
             "warmup_s": WARMUP_NS / 1e9,
+            "camera_warmup_s": CAMERA_WARMUP_NS / 1e9,
             "units": 2,
             "sensors": 6,
             "records_hz": 720,

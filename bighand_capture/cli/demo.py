@@ -41,7 +41,9 @@ def _summary(st: dict[str, Any], pipe_status: dict[str, Any], results: list[Fram
         "tracker_records_lost": {d["name"]: d.get("records_lost", 0) for d in pipe_status["devices"]
                                  if d["kind"] == "tracker"},
         "frames_flagged_by_reader": sync["flagged_frames"],
-        "timing": {s["name"]: {"locked": s["locked"], "drift_ppm": round(s["drift_ppm"], 1)} for s in st["timing"]["streams"]},
+        "timing": {s["name"]: {"locked": s["locked"], "drift_ppm": round(s["drift_ppm"], 1),
+                               "warmup_remaining_s": s.get("warmup_remaining_s", 0.0)} for s in st["timing"]["streams"]},
+        "frames_timing_unlocked": st["timing"].get("frames_timing_unlocked", 0),
         "unit_offset_us": st["timing"]["unit_offset_us"],
         "files": session.get("files"), "duration_s": session.get("duration_s"),
         "writer": {k: session.get("writer", {}).get(k) for k in ("bytes", "messages", "annotations", "dropped")},
@@ -79,6 +81,12 @@ def _print_summary(s: dict[str, Any]) -> None:
     lost = ", ".join(f"{k} {v}" for k, v in s["tracker_records_lost"].items())
     lines.append(f"  tracker       records lost on the wire: {lost}; unit offset {s['unit_offset_us'] or 0:.1f} us; "
                  f"frames flagged by the reader: {s['frames_flagged_by_reader']}")
+    clocks = ", ".join(
+        f"{name} locked" if t["locked"] else
+        f"{name} warming up ({t['warmup_remaining_s']:.0f} s to go)" if t.get("warmup_remaining_s") else f"{name} not locked"
+        for name, t in s["timing"].items())
+    lines.append(f"  timing        {clocks}; {s['frames_timing_unlocked']} of {s['frames']} frames annotated before "
+                 f"every clock had locked (timing_locked=false)")
     w = s["writer"]
     files = s["files"] or []
     lines.append(f"  recording     {', '.join(files)} ({(w.get('bytes') or 0) / 1e6:.1f} MB, {w.get('annotations')} "

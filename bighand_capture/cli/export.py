@@ -126,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
                             f"{r.frames} frames; left out: {r.skipped_invalid} with invalid joints, "
                             f"{r.rejected} rejected by sync, {r.without_joints} without joints, "
                             f"{r.without_annotation} without annotation"
+                            + (f"; {r.timing_unlocked} exported while a clock model was still warming up"
+                               if r.timing_unlocked else "")
                         )
                     )
                     progress.console.print(f"{src} -> {r.folder}: {state}")

@@ -7,14 +7,16 @@ and on every degenerate case.
 
 Bit-identical to the previous per-frame code: replay re-annotates recordings made by it and must
 reproduce them bit for bit. That code was built from small vector helpers (_qmat, _mv, _cross, _dot,
-_unit; ~170 us per frame, mostly call and tuple overhead). ``ScalarIK._solve_python`` is the same
-algorithm as one flat function on local floats with the helpers' operand order kept in every expression
-(no reassociation), ~95 us. ``_kernel_source`` is that function's body, compiled by numba (fastmath off,
-no FMA contraction: IEEE +, -, *, /, sqrt give the same bits as CPython), ~3 us. Only ``math.hypot`` and
-``math.atan2`` of the five finger angles and the wrist rotation stay in Python (``ScalarIK.solve``):
-CPython's hypot is its own algorithm, not libm's, and CPython's atan2 handles NaN/inf itself. About
-25 us per frame in all. tests/hand/test_hand_ik_live_bits.py compares every float's bit pattern and every
-flag with a frozen copy of the helper version (tests/hand/hand_scalar_reference.py).
+_unit; ~170 us per frame, mostly call and tuple overhead). ``_kernel_source`` is the same algorithm as one
+flat function on local floats with the helpers' operand order kept in every expression (no
+reassociation), compiled by numba (fastmath off, no FMA contraction: IEEE +, -, *, /, sqrt give the same
+bits as CPython), ~3 us; run as plain Python (its ``.py_func``, or everything under NUMBA_DISABLE_JIT=1)
+it is the readable, debuggable version of the same code. Only ``math.hypot`` and ``math.atan2`` of the
+five finger angles and the wrist rotation stay in Python (``ScalarIK.solve``): CPython's hypot is its own
+algorithm, not libm's, and CPython's atan2 handles NaN/inf itself. About 25 us per frame in all.
+tests/hand/test_hand_ik_live_bits.py compares every float's bit pattern and every flag with a frozen copy
+of the helper version (tests/hand/hand_scalar_reference.py), and the compiled kernel with its own source
+run as Python.
 """
 
 from __future__ import annotations
@@ -43,8 +45,6 @@ _NAN = float("nan")
 _DEG = 180.0 / math.pi
 _MISSING_NC = SENSOR_MISSING | NOT_COMPUTED
 _INVALID_NC = SENSOR_INVALID | NOT_COMPUTED
-_ALL_GIVEN = (True,) * 6
-_Q_IDENTITY = (1.0, 0.0, 0.0, 0.0)
 
 
 class ScalarIK:
@@ -91,7 +91,8 @@ class ScalarIK:
 
         The numba kernel does all but the last step; ``math.hypot`` and ``math.atan2`` of the finger and wrist
         angles stay in Python (CPython's hypot is its own algorithm, not libm's, and atan2's special cases
-        are CPython's), so the results are bit-identical to ``_solve_python``.
+        are CPython's), so the results are bit-identical to the helper-based version this replaced
+        (tests/hand/hand_scalar_reference.py).
         """
         J = self._nan63.copy()
         dof = self._nan31.copy()
@@ -134,245 +135,16 @@ class ScalarIK:
             dof[3:6] = _rotvec_deg(_qmul(tuple(qs[5].tolist()), self.qh))
         return J.reshape(21, 3), dof, jf, df, ex
 
-    def _solve_python(
-        self, pos: np.ndarray, quat: np.ndarray, valid: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``solve`` in pure Python (the kernel's source of truth; tests check both are bit-identical).
-
-        Written as one flat function on local floats: the helper calls and small tuples of the obvious
-        version cost more than the arithmetic (~170 us -> see bench/ik.py). Every expression keeps the
-        operand order of the helpers it replaces (_qmat, _mv, _cross, _dot, _unit), so the results are
-        bit-identical to them (tests/hand/test_hand_ik_live_bits.py checks against a frozen copy).
-        """
-        sqrt = math.sqrt
-        isfinite = math.isfinite
-        atan2 = math.atan2
-        P = pos.tolist()
-        Q = quat.tolist()
-        given = _ALL_GIVEN if valid is None else valid.tolist()
-        qtol = self.qtol
-        usable = [False] * 6
-        sflag = [0] * 6  # per-sensor flag bits for dependent joints
-        qs = [_Q_IDENTITY] * 6
-        for s in range(6):
-            w, x, y, z = Q[s]
-            qn = sqrt(w * w + x * x + y * y + z * z)
-            if not given[s]:
-                sflag[s] = _MISSING_NC
-                continue
-            p0, p1, p2 = P[s]
-            if isfinite(qn) and isfinite(p0) and isfinite(p1) and isfinite(p2) and abs(qn - 1.0) <= qtol:
-                usable[s] = True
-                qs[s] = (w / qn, x / qn, y / qn, z / qn)
-            else:
-                sflag[s] = _INVALID_NC
-        J = [_NAN] * 63  # joints, flat (21 x 3)
-        jf = [0] * 21
-        dof = [_NAN] * 31
-        df = [0] * 31
-        excess_out = [_NAN] * 5
-
-        palm_ok = usable[5]
-        s5 = sflag[5]
-        jf[0] = jf[1] = jf[2] = jf[3] = jf[4] = jf[5] = s5
-        if palm_ok:
-            # _qmat(*qs[5])
-            w, x, y, z = qs[5]
-            xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
-            a0, a1, a2 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
-            a3, a4, a5 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
-            a6, a7, a8 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
-            t0, t1, t2 = P[5]
-            c0, c1, c2 = self.wrist
-            J[0] = (a0 * c0 + a1 * c1 + a2 * c2) + t0
-            J[1] = (a3 * c0 + a4 * c1 + a5 * c2) + t1
-            J[2] = (a6 * c0 + a7 * c1 + a8 * c2) + t2
-            # hand axes (columns of S6 rotation @ hand_in_s6)
-            (c0, c1, c2), (d0, d1, d2), (e0, e1, e2) = self.hand_cols
-            hx0, hx1, hx2 = a0 * c0 + a1 * c1 + a2 * c2, a3 * c0 + a4 * c1 + a5 * c2, a6 * c0 + a7 * c1 + a8 * c2
-            hy0, hy1, hy2 = a0 * d0 + a1 * d1 + a2 * d2, a3 * d0 + a4 * d1 + a5 * d2, a6 * d0 + a7 * d1 + a8 * d2
-            hz0, hz1, hz2 = a0 * e0 + a1 * e1 + a2 * e2, a3 * e0 + a4 * e1 + a5 * e2, a6 * e0 + a7 * e1 + a8 * e2
-        tdm = self.tdm
-        ctol = self.collinear_tol
-        rtol = self.reach_tol
-        mirror = self.mirror
-        for f, (mc, v1c, v2c, v3c, b1, b2, r, l1, l2, rest) in enumerate(self.fingers):
-            ip = 6 + 3 * f  # PIP joint index (DIP ip + 1, TIP ip + 2)
-            jp = 3 * ip  # its x in the flat joint list
-            sf_ = sflag[f]
-            jf[ip + 1] = jf[ip + 2] = sf_
-            jf[ip] = sf_ | s5
-            if palm_ok:
-                c0, c1, c2 = mc
-                m0 = (a0 * c0 + a1 * c1 + a2 * c2) + t0
-                m1 = (a3 * c0 + a4 * c1 + a5 * c2) + t1
-                m2 = (a6 * c0 + a7 * c1 + a8 * c2) + t2
-                k = 3 + 3 * f
-                J[k], J[k + 1], J[k + 2] = m0, m1, m2
-            if not usable[f]:
-                base = 6 + 5 * f
-                df[base] = df[base + 1] = df[base + 2] = df[base + 3] = df[base + 4] = jf[ip] | jf[ip + 1] | s5
-                continue
-            # nail sensor rotation _qmat(*qs[f])
-            w, x, y, z = qs[f]
-            xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
-            f0, f1, f2 = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
-            f3, f4, f5 = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
-            f6, f7, f8 = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
-            c0, c1, c2 = v1c
-            v10, v11, v12 = f0 * c0 + f1 * c1 + f2 * c2, f3 * c0 + f4 * c1 + f5 * c2, f6 * c0 + f7 * c1 + f8 * c2
-            c0, c1, c2 = v2c
-            v20, v21, v22 = f0 * c0 + f1 * c1 + f2 * c2, f3 * c0 + f4 * c1 + f5 * c2, f6 * c0 + f7 * c1 + f8 * c2
-            lo0, lo1, lo2 = P[f]
-            o0, o1, o2 = lo0 + r * v20, lo1 + r * v21, lo2 + r * v22
-            tp0, tp1, tp2 = o0 + l1 * v10, o1 + l1 * v11, o2 + l1 * v12
-            dp0, dp1, dp2 = o0 - l2 * v10, o1 - l2 * v11, o2 - l2 * v12
-            J[jp + 3], J[jp + 4], J[jp + 5] = dp0, dp1, dp2
-            J[jp + 6], J[jp + 7], J[jp + 8] = tp0, tp1, tp2
-            base = 6 + 5 * f
-            if not palm_ok:
-                df[base] = df[base + 1] = df[base + 2] = df[base + 3] = df[base + 4] = jf[ip] | sf_ | s5
-                continue
-            c0, c1, c2 = v3c
-            xs0, xs1, xs2 = f0 * c0 + f1 * c1 + f2 * c2, f3 * c0 + f4 * c1 + f5 * c2, f6 * c0 + f7 * c1 + f8 * c2
-
-            # -- PIP (was _pip) --
-            md0, md1, md2 = dp0 - m0, dp1 - m1, dp2 - m2
-            mt0, mt1, mt2 = tp0 - m0, tp1 - m1, tp2 - m2
-            cc0, cc1, cc2 = md1 * mt2 - md2 * mt1, md2 * mt0 - md0 * mt2, md0 * mt1 - md1 * mt0
-            d_md = sqrt(md0 * md0 + md1 * md1 + md2 * md2)
-            t_off = sqrt(cc0 * cc0 + cc1 * cc1 + cc2 * cc2) / (d_md if d_md > 1e-9 else 1.0)
-            collinear = t_off < ctol
-            geo = 0
-            if tdm:
-                n = sqrt(cc0 * cc0 + cc1 * cc1 + cc2 * cc2)
-                if not n > 1e-12:  # also NaN
-                    n = 1.0
-                xt0, xt1, xt2 = cc0 / n, cc1 / n, cc2 / n
-                if collinear:
-                    ax0, ax1, ax2 = xs0, xs1, xs2
-                    geo = COLLINEAR
-                else:
-                    ax0, ax1, ax2 = xt0, xt1, xt2
-                    if xt0 * xs0 + xt1 * xs1 + xt2 * xs2 < 0.0:
-                        geo = SIDE_CONFLICT
-            else:
-                ax0, ax1, ax2 = xs0, xs1, xs2
-            h_m = (m0 - dp0) * ax0 + (m1 - dp1) * ax1 + (m2 - dp2) * ax2
-            mi0, mi1, mi2 = m0 - h_m * ax0, m1 - h_m * ax1, m2 - h_m * ax2
-            b1p_sq = b1 * b1 - h_m * h_m
-            b1p = sqrt(b1p_sq) if b1p_sq > 0.0 else 0.0
-            e0, e1, e2 = dp0 - mi0, dp1 - mi1, dp2 - mi2
-            d = sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            dd = d if d > 1e-9 else 1.0
-            u0, u1, u2 = e0 / dd, e1 / dd, e2 / dd
-            excess = d - (b1p + b2)
-            too_close = d < abs(b1p - b2) or d <= 1e-9 or b1p_sq <= 0.0
-            if excess > _TANGENT_MM:  # beyond reach
-                geo |= BEYOND_REACH
-                s_ = b1p + b2
-                aa = d * b1p / (1e-9 if 1e-9 > s_ else s_)  # noqa: FURB136  max(b1p + b2, 1e-9) of the old code, NaN kept
-                hh = 0.0
-            else:
-                aa = (b1p * b1p - b2 * b2 + d * d) / (2.0 * dd)
-                if abs(excess) <= _TANGENT_MM:  # tangent
-                    hh = 0.0
-                else:
-                    h_sq = (b1p + b2 - d) * (d + b2 - b1p) * (d + b1p - b2) * (d + b1p + b2) / (4.0 * dd * dd)
-                    hh = sqrt(h_sq) if h_sq > 0.0 else 0.0  # max(0.0, h_sq)
-            if too_close:
-                geo |= TOO_CLOSE | NOT_COMPUTED
-            elif excess > rtol:
-                geo |= NOT_COMPUTED
-            jpip = jf[ip] | geo
-            jf[ip] = jpip
-            excess_out[f] = excess if excess > 0.0 else 0.0  # noqa: FURB136  = max(0.0, excess) incl. NaN -> 0.0
-            chain = s5 | jpip | sf_
-            df[base] = df[base + 1] = df[base + 2] = df[base + 3] = df[base + 4] = chain
-            if chain & NOT_COMPUTED:
-                continue
-            w0, w1, w2 = u1 * ax2 - u2 * ax1, u2 * ax0 - u0 * ax2, u0 * ax1 - u1 * ax0
-            pp0 = mi0 + aa * u0 + hh * w0
-            pp1 = mi1 + aa * u1 + hh * w1
-            pp2 = mi2 + aa * u2 + hh * w2
-            J[jp], J[jp + 1], J[jp + 2] = pp0, pp1, pp2
-
-            # -- finger angles (was _angles) --
-            (r0, r1, r2), (r3, r4, r5), (r6, r7, r8) = rest
-            bs0 = hx0 * r0 + hy0 * r1 + hz0 * r2
-            bs1 = hx1 * r0 + hy1 * r1 + hz1 * r2
-            bs2 = hx2 * r0 + hy2 * r1 + hz2 * r2
-            bt0 = hx0 * r3 + hy0 * r4 + hz0 * r5
-            bt1 = hx1 * r3 + hy1 * r4 + hz1 * r5
-            bt2 = hx2 * r3 + hy2 * r4 + hz2 * r5
-            bu0 = hx0 * r6 + hy0 * r7 + hz0 * r8
-            bu1 = hx1 * r6 + hy1 * r7 + hz1 * r8
-            bu2 = hx2 * r6 + hy2 * r7 + hz2 * r8
-            g0, g1, g2 = pp0 - m0, pp1 - m1, pp2 - m2
-            n = sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            if not n > 1e-12:
-                n = 1.0
-            yp0, yp1, yp2 = g0 / n, g1 / n, g2 / n
-            g0, g1, g2 = dp0 - pp0, dp1 - pp1, dp2 - pp2
-            n = sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            if not n > 1e-12:
-                n = 1.0
-            ym0, ym1, ym2 = g0 / n, g1 / n, g2 / n
-            g0, g1, g2 = tp0 - dp0, tp1 - dp1, tp2 - dp2
-            n = sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            if not n > 1e-12:
-                n = 1.0
-            yd0, yd1, yd2 = g0 / n, g1 / n, g2 / n
-            al = ax0 * yp0 + ax1 * yp1 + ax2 * yp2
-            g0, g1, g2 = ax0 - al * yp0, ax1 - al * yp1, ax2 - al * yp2
-            n = sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            if not n > 1e-12:
-                n = 1.0
-            xp0, xp1, xp2 = g0 / n, g1 / n, g2 / n
-            yb0 = bs0 * yp0 + bs1 * yp1 + bs2 * yp2
-            yb1 = bt0 * yp0 + bt1 * yp1 + bt2 * yp2
-            yb2 = bu0 * yp0 + bu1 * yp1 + bu2 * yp2
-            xr0 = bs0 * xp0 + bs1 * xp1 + bs2 * xp2
-            xr1 = bt0 * xp0 + bt1 * xp1 + bt2 * xp2
-            xr2 = bu0 * xp0 + bu1 * xp1 + bu2 * xp2
-            horiz = math.hypot(yb0, yb1)
-            abd = atan2(yb0, yb1)
-            flex = atan2(yb2, horiz)
-            if horiz < 1e-9:  # gimbal
-                ca, sa = 1.0, 0.0
-                df[base] = df[base + 2] = chain | GIMBAL
-            else:
-                ca, sa = yb1 / horiz, yb0 / horiz
-            twist = atan2(yb2 * (sa * xr0 + ca * xr1) - horiz * xr2, ca * xr0 - sa * xr1)
-            g0, g1, g2 = yp1 * ym2 - yp2 * ym1, yp2 * ym0 - yp0 * ym2, yp0 * ym1 - yp1 * ym0
-            pipf = atan2(g0 * xp0 + g1 * xp1 + g2 * xp2, yp0 * ym0 + yp1 * ym1 + yp2 * ym2)
-            g0, g1, g2 = ym1 * yd2 - ym2 * yd1, ym2 * yd0 - ym0 * yd2, ym0 * yd1 - ym1 * yd0
-            dipf = atan2(g0 * xp0 + g1 * xp1 + g2 * xp2, ym0 * yd0 + ym1 * yd1 + ym2 * yd2)
-            dof[base] = twist * mirror * _DEG
-            dof[base + 1] = flex * _DEG
-            dof[base + 2] = abd * mirror * _DEG
-            dof[base + 3] = pipf * _DEG
-            dof[base + 4] = dipf * _DEG
-
-        df[0] = df[1] = df[2] = df[3] = df[4] = df[5] = s5
-        if palm_ok:
-            dof[0], dof[1], dof[2] = J[0], J[1], J[2]
-            rv = _rotvec_deg(_qmul(qs[5], self.qh))
-            dof[3], dof[4], dof[5] = rv
-        return (np.array(J, dtype=np.float64).reshape(21, 3), np.array(dof, dtype=np.float64),
-                np.array(jf, dtype=np.uint32), np.array(df, dtype=np.uint32),
-                np.array(excess_out, dtype=np.float64))  # fmt: skip
-
-
 
 @functools.cache
 def _compiled_kernel():  # type: ignore[no-untyped-def]
     """``_kernel_source`` compiled by numba (imported here, not at module import: it takes ~0.4 s).
 
     cache=True keeps the machine code in __pycache__ across processes; fastmath off and the operand order
-    of ``ScalarIK._solve_python`` give IEEE results identical to CPython's float arithmetic (checked bit for
-    bit by tests/hand/test_hand_ik_live_bits.py). error_model="python": a division by zero would raise,
-    like the Python version (none is reachable: every divisor is guarded).
+    kept in ``_kernel_source`` give IEEE results identical to CPython's float arithmetic (checked bit for
+    bit against the source run as Python, ``.py_func``, by tests/hand/test_hand_ik_live_bits.py).
+    error_model="python": a division by zero would raise ZeroDivisionError rather than give inf or NaN
+    (none is reachable: every divisor is guarded).
     """
     from bighand_capture.jit import njit_cached
 
@@ -380,7 +152,7 @@ def _compiled_kernel():  # type: ignore[no-untyped-def]
 
 
 def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, EX, A, QS):  # pragma: no cover (compiled)
-    """The flat per-frame solve, compiled (see ``ScalarIK._solve_python`` for the same code on Python floats).
+    """The flat per-frame solve (compiled by ``_compiled_kernel``; as plain Python when numba's JIT is off).
 
     Inputs: P (6, 3), Q (6, 4), given (6,) bool, per-finger constants FC (5, 26), palm constants PC (12,),
     options. Outputs (filled here; J, dof, EX pre-filled with NaN, jf, df with 0): flat joints J (63,),

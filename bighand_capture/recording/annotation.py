@@ -72,6 +72,9 @@ class FrameAnnotation:
     residuals_mm: np.ndarray = field(
         default_factory=lambda: np.zeros(0)
     )  # IK/depth-check residuals, mm
+    # every clock model (camera, tracker units) locked when the frame was decided: False while one
+    # warms up (a fitted camera clock needs 25 s, see bighand_capture.timing.camera_clock) or re-locks
+    timing_locked: bool = True
 
     @property
     def annotated(self) -> bool:

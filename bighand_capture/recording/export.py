@@ -42,6 +42,7 @@ class ExportResult:
     rejected: int = 0  # sync rejected the frame (no joints)
     without_joints: int = 0  # accepted by sync but no joints (IK did not run)
     without_annotation: int = 0  # depth frames in the file with no annotation at all
+    timing_unlocked: int = 0  # exported, but annotated while a clock model was not yet locked
 
 
 def _next_in_set(src: Path) -> Path:
@@ -68,7 +69,7 @@ def export_file(
     nxt = _next_in_set(src)
     reader = RecordingReader([src, nxt] if nxt.is_file() else [src], rotated=False)
     lines: list[str] = []
-    skipped = rejected = without_joints = yielded = 0
+    skipped = rejected = without_joints = yielded = timing_unlocked = 0
     n = 0
     for fr in reader.iter_annotated_frames(include_rejected=True):
         if fr.source != src:
@@ -89,6 +90,8 @@ def export_file(
             skipped += 1
             continue
         n += 1
+        if not ann.timing_locked:
+            timing_unlocked += 1
         name = f"image_D{n:08d}.png"
         target = folder / name
         if not target.exists():
@@ -124,6 +127,7 @@ def export_file(
     (folder / COMPLETE_MARKER).write_text(
         f"{n} frames\n{skipped} with invalid joints left out\n{rejected} rejected by sync\n"
         f"{without_joints} without joints\n{without_annotation} without annotation\n"
+        f"{timing_unlocked} exported while a clock model was not yet locked\n"
     )
     return ExportResult(
         src,
@@ -135,6 +139,7 @@ def export_file(
         rejected,
         without_joints,
         without_annotation,
+        timing_unlocked,
     )
 
 

@@ -33,6 +33,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
     sensor_gaps_missing = 0  # NO_GAP entries in all (one per sensor without a usable record)
     frames_ik_valid = 0
     frames_annotated = 0
+    frames_timing_unlocked = 0  # annotations decided before every clock model had locked
     depth_seq: list[int] = []
     dropped_before = 0
     samples = 0
@@ -43,6 +44,8 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
         last = t if last is None else max(last, t)
         if topic == S.TOPIC_ANNOTATION:
             sync[msg.sync_class] += 1
+            if not msg.timing_locked:
+                frames_timing_unlocked += 1
             if msg.sync_class == "rejected":
                 reasons[msg.sync_reason or "unspecified"] += 1
             if len(msg.sensor_gap_ns):
@@ -95,6 +98,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
             "by_sync_class": dict(sync),
             "rejected_by_reason": dict(reasons),
             "without_annotation": max(len(depth_seq) - sum(sync.values()), 0),
+            "timing_unlocked": frames_timing_unlocked,
         },
         "gap_ns": {
             "count": int(g.size),
@@ -138,6 +142,9 @@ def format_report(r: dict[str, Any]) -> str:
         f"frames: {f['by_sync_class']} rejected by reason {f['rejected_by_reason']}, "
         f"{f['without_annotation']} without annotation"
     )
+    if f.get("timing_unlocked"):
+        lines.append(f"timing: {f['timing_unlocked']} annotations decided before every clock model had locked "
+                     "(timing_locked=false: clocks warming up)")
     g = r["gap_ns"]
     if g["count"]:
         lines.append(

@@ -13,7 +13,8 @@ Layout (see systemd/bighand-capture.toml for a commented example)::
     [devices]     mode = "real" | "mock"; mock.session (an MCAP with raw channels), mock.pace, mock.loop
     [tracker]     measurement_rate_hz, record_format, latency_us, [[tracker.units]] (serial or port),
                   [tracker.sensors] S1..S6 = {unit, port}
-    [camera]      backend = "v4l2" | "realsense", path or serial, width, height, fps, latency_us
+    [camera]      backend = "v4l2" | "realsense", path or serial, width, height, fps, latency_us,
+                  clock_warmup_s
     [sync]        mode = "nearest" | "interpolate", bound_us
     [hand]        shape, calibration (files)
     [recording]   directory, compression, rotate_duration_s, rotate_size_mb, min_free_disk_mb, fsync_interval_s
@@ -105,6 +106,9 @@ class CameraConfig:
     height: int = 480
     fps: int = 60
     latency_us: float = 0.0
+    # a camera clock fitted from device timestamps (not V4L2 monotonic buffer times) reports locked, and
+    # annotations say timing_locked, only after this much device time (bighand_capture.timing.camera_clock)
+    clock_warmup_s: float = 25.0
 
 
 @dataclass(frozen=True)
@@ -392,6 +396,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         height=int(cm.number("height", 480, minimum=16, maximum=8192, integer=True)),
         fps=int(cm.number("fps", 60, minimum=1, maximum=1000, integer=True)),
         latency_us=cm.number("latency_us", 0.0, minimum=-1e6, maximum=1e6),
+        clock_warmup_s=cm.number("clock_warmup_s", 25.0, minimum=0.0, maximum=600.0),
     )
     if mode == "real":
         if camera.backend == "v4l2" and not camera.path:

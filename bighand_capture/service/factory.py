@@ -36,6 +36,7 @@ def processor_settings(config: Config) -> ProcessorSettings:
         measurement_rate_hz=config.tracker.measurement_rate_hz,
         tracker_latency_ns=int(config.tracker.latency_us * 1000),
         camera_latency_ns=int(config.camera.latency_us * 1000),
+        camera_warmup_ns=int(config.camera.clock_warmup_s * 1e9),
         sync_mode=config.sync.mode,
         bound_ns=int(config.sync.bound_us * 1000),
     )

@@ -31,6 +31,7 @@ from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.status import Window
 from bighand_capture.sync import NO_GAP, SyncResult, Synchroniser, SyncStatus
 from bighand_capture.timing import CameraClock, CycleClock, report_period_ns
+from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS
 from drivers.depth.frame import DepthFrame, FrameFlags
 from drivers.trakstar.types import UNHEALTHY_FLAGS, SensorFlags, TrackerRecord
 
@@ -108,6 +109,7 @@ class ProcessorSettings:
     measurement_rate_hz: float = 240.0
     tracker_latency_ns: int = 0
     camera_latency_ns: int = 0
+    camera_warmup_ns: int = CAMERA_WARMUP_NS  # fitted camera clocks: device time before "locked"
     sync_mode: str = "nearest"
     bound_ns: int = 700_000
     deadline_ns: int = 150_000_000
@@ -197,6 +199,7 @@ class FrameProcessor:
         self.residual_mm = Window(4096)
         self.max_gap_us = 0.0
         self.flagged_frames = 0  # frames with reader flags (drops, reconnect, corrupt)
+        self.timing_unlocked_frames = 0  # frames decided while a clock model was not locked
         self.ik_batch = ik_batch
         self._decided: list[SyncResult] = []
         self._pending_caps: dict[int, int] = {}  # frame id -> capture ns of frames not yet decided
@@ -291,7 +294,8 @@ class FrameProcessor:
     def add_depth(self, frame: DepthFrame) -> list[Any]:
         """Map a frame to capture time and queue it for pairing."""
         if self.camera_clock is None:
-            self.camera_clock = CameraClock(frame.domain, latency_ns=self.settings.camera_latency_ns)
+            self.camera_clock = CameraClock(frame.domain, latency_ns=self.settings.camera_latency_ns,
+                                            warmup_ns=self.settings.camera_warmup_ns)
         cap = self.camera_clock.observe(frame.device_time_ns, frame.host_ns)
         fid = self._next_frame_id
         self._next_frame_id += 1
@@ -366,14 +370,24 @@ class FrameProcessor:
 
     # -- per frame ----------------------------------------------------------------------------------------
 
+    def _timing_locked(self) -> bool:
+        """Every clock model locked now (the camera's counts once it has seen a frame)."""
+        cam = self.camera_clock
+        locked = self.clock.locked and (cam is None or cam.locked)
+        if not locked:
+            self.timing_unlocked_frames += 1
+        return locked
+
     def _result(self, r: SyncResult, ikf: Any, uv: np.ndarray | None) -> FrameResult:
         frame = self._pending.pop(r.frame_id)
         gaps = np.asarray(r.gaps_ns, dtype=np.int64)
+        timing_locked = self._timing_locked()
         if r.status is not SyncStatus.PAIRED:
             reason = REJECT_REASONS[r.status]
             self.rejected[reason] += 1
             ann = FrameAnnotation(depth_sequence=frame.sequence, frame_capture_ns=r.frame_capture_ns,
-                                  sync_class="rejected", sync_reason=reason, sensor_gap_ns=gaps)
+                                  sync_class="rejected", sync_reason=reason, sensor_gap_ns=gaps,
+                                  timing_locked=timing_locked)
             return FrameResult(ann, frame.host_ns, int(frame.flags), False)
         self.paired += 1
         # plain Python over the 6 gaps and 21 flags (numpy calls on arrays this small cost more)
@@ -402,7 +416,7 @@ class FrameProcessor:
             depth_sequence=frame.sequence, frame_capture_ns=r.frame_capture_ns,
             sync_class="interpolated" if interpolated else "paired",
             sensor_gap_ns=gaps, joints_camera_mm=joints_cam, uv_px=uv, angles_deg=ikf.dof,
-            joint_valid=valid, joint_reason=reasons, residuals_mm=residuals,
+            joint_valid=valid, joint_reason=reasons, residuals_mm=residuals, timing_locked=timing_locked,
         )
         return FrameResult(ann, frame.host_ns, int(frame.flags), all_valid, ikf.joints_mm)
 
@@ -419,7 +433,8 @@ class FrameProcessor:
             st = self.camera_clock.status()
             streams.append({"name": "camera", "locked": st.locked, "drift_ppm": st.drift_ppm,
                             "uncertainty_us": st.uncertainty_ns / 1000.0, "segments": st.segments,
-                            "lost": None, "resets": self.camera_clock.resets})
+                            "lost": None, "resets": self.camera_clock.resets,
+                            "warmup_remaining_s": self.camera_clock.warmup_remaining_ns / 1e9})
         offsets = self.clock.unit_offsets_ns()
         off = max((abs(v) for u, v in offsets.items() if u != self.settings.units[0]), default=None)
         gap = self.gap_us.summary()
@@ -428,7 +443,8 @@ class FrameProcessor:
         return {
             "sensors": [h.to_dict() for h in self.health],
             "timing": {"streams": streams, "unit_offset_us": None if off is None else off / 1000.0,
-                       "cycle_locked": self.clock.cycle_locked},
+                       "cycle_locked": self.clock.cycle_locked,
+                       "frames_timing_unlocked": self.timing_unlocked_frames},
             "sync": {"frames": self.frames, "decided": self.paired + sum(self.rejected.values()),
                      "paired": self.paired, "rejected": dict(self.rejected), "gap_us": gap,
                      "pending": len(self._pending), "flagged_frames": self.flagged_frames,

@@ -148,7 +148,9 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
     for st in timing.get("streams", []):
         name = st.get("name", "?")
         if st.get("locked") is False:
-            add(AMBER, f"timing.{name}.locked", f"{name} clock model not locked")
+            left = st.get("warmup_remaining_s")
+            why = f" (warming up, {left:.0f} s to go)" if left else ""
+            add(AMBER, f"timing.{name}.locked", f"{name} clock model not locked{why}")
         d = st.get("drift_ppm")
         if st.get("locked") and d is not None and abs(d) > th.drift_amber_ppm:  # unlocked: not yet meaningful
             add(AMBER, f"timing.{name}.drift", f"{name} clock drift {d:.0f} ppm")

@@ -11,17 +11,32 @@ Two cases (DESIGN.md sections 4-5):
 
 Frames without a device timestamp fall back to ``host_ns - latency_ns`` and are counted
 (``fallbacks``): the caller should flag them ``TIMESTAMP_UNTRUSTED``.
+
+Warm-up of a fitted camera clock (``warmup_ns``, default :data:`CAMERA_WARMUP_NS` = 25 s): ``locked``
+says when the capture-time error is expected within the DESIGN figure (p99 <= 20 us), not merely when
+the line exists. A 60 frames/s stream carries 12x fewer observations than the tracker's 720 Hz, and
+under gamma-like jitter (few arrivals near the floor) the lower bound converges slowly. Over 40 seeded
+runs (bench/camera_clock_limit.py: 60 fps, gamma shape 2, mean 400 us; results in bench/results/)
+the per-run p99 exceeds 20 us in 6 of 40 runs after 10 s, 3 after 15 s, none after 20 or 25 s (worst
+17.3 / 17.4 us); an oracle given the true jitter shape still fails 5 of 40 after 10 s, so it is the
+data, not the fit. A second experiment on other streams gave 1 of 40 after 20 s (20.1 us) and none
+after 25 s (worst 15.6 us): hence 25 s. The frames before that are still mapped and paired; the
+service marks them (annotation ``timing_locked`` false) so a dataset build can tell.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from bighand_capture.timing.lower_bound import ClockStatus, LeastSquaresLine, LowerBoundLine
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
-__all__ = ["CameraClock", "CameraClockStats"]
+__all__ = ["CAMERA_WARMUP_NS", "CameraClock", "CameraClockStats"]
+
+#: device-time span a fitted camera clock needs (per segment) before it reports ``locked``; see the
+#: module doc for the evidence (bench/results/camera_clock_limit.json)
+CAMERA_WARMUP_NS = 25_000_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +57,8 @@ class CameraClock:
     ``domain``: which clock the frames' ``device_time_ns`` is on. ``latency_ns``: constant one-way
     latency (configuration). ``wrap_ns``: modulus of a wrapping device timestamp (None: no wrap).
     ``reorder_tolerance_ns``: a timestamp this much behind the newest is reordered, more is a reset.
-    Remaining keyword arguments go to :class:`LowerBoundLine` (defaults here: 60 s window, 500 ms bins,
+    ``warmup_ns``: device-time span of the current segment before a fitted clock reports ``locked``
+    (every segment: a device reset or a clock jump restarts the warm-up). Remaining keyword arguments go to :class:`LowerBoundLine` (defaults here: 60 s window, 500 ms bins,
     ``fit="envelope_mle"``: 60 frames/s are too few for the plain hull fit, see lower_bound.py).
     """
 
@@ -53,6 +69,7 @@ class CameraClock:
         latency_ns: int = 0,
         wrap_ns: int | None = None,
         reorder_tolerance_ns: int = 50_000_000,
+        warmup_ns: int = CAMERA_WARMUP_NS,
         line_factory: Callable[[], LowerBoundLine | LeastSquaresLine] | None = None,
         **line_kwargs: float,
     ) -> None:
@@ -60,6 +77,9 @@ class CameraClock:
             raise TypeError(f"domain={domain!r} must be a drivers.depth.frame.TimestampDomain")
         if wrap_ns is not None and wrap_ns <= 4 * reorder_tolerance_ns:
             raise ValueError(f"wrap_ns={wrap_ns} must exceed 4 x reorder_tolerance_ns={reorder_tolerance_ns}")
+        if warmup_ns < 0:
+            raise ValueError(f"warmup_ns={warmup_ns} must be >= 0")
+        self.warmup_ns = int(warmup_ns)
         self.domain = domain
         self.latency_ns = int(latency_ns)
         self.wrap_ns = wrap_ns
@@ -131,15 +151,24 @@ class CameraClock:
         return self.line.y0_ns + round(self.line.predict_offset_ns(float(unwrapped - self._seg0))) - self.latency_ns
 
     @property
+    def warmup_remaining_ns(self) -> int:
+        """Device time the current segment still needs before ``locked`` (0 when warm or passthrough)."""
+        if self.passthrough:
+            return 0
+        return max(0, self.warmup_ns - int(self.line.segment_span_ns))
+
+    @property
     def locked(self) -> bool:
-        """Passthrough domains are always locked; fitted ones once the line's window is long enough."""
-        return True if self.passthrough else self.line.locked
+        """Passthrough domains are always locked; fitted ones once the line is locked and warmed up."""
+        if self.passthrough:
+            return True
+        return self.line.locked and self.line.segment_span_ns >= self.warmup_ns
 
     def status(self) -> ClockStatus:
         """Offset (capture - device time, ns), drift (ppm), uncertainty (ns), locked."""
         if self.passthrough:
             return ClockStatus(-self.latency_ns, 0.0, 0.0, True, self.frames, 1, 0)
-        return self.line.status(self.latency_ns)
+        return replace(self.line.status(self.latency_ns), locked=self.locked)
 
     def stats(self) -> CameraClockStats:
         """Frame, fallback, wrap, reset, jump and reorder counters."""

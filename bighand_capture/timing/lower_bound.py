@@ -428,6 +428,11 @@ class LowerBoundLine(_LineReadout):
         """True when the window spans enough device time for a trusted drift (see ``lock_span_ns``)."""
         return self._locked
 
+    @property
+    def segment_span_ns(self) -> float:
+        """Device time from the current segment's first observation to its newest (0 before any)."""
+        return self._last_x if self._seeded else 0.0
+
     def status(self, latency_ns: int = 0) -> ClockStatus:
         """Snapshot for reporting; ``offset_ns`` is at the newest device time, minus ``latency_ns``."""
         if not self._seeded:
@@ -496,6 +501,11 @@ class LeastSquaresLine(_LineReadout):
     def locked(self) -> bool:
         """True after 16 observations (the baseline has no lock criterion of its own)."""
         return self._n >= 16
+
+    @property
+    def segment_span_ns(self) -> float:
+        """Device time from the first observation since the last reset to the newest (0 before any)."""
+        return self._xs[-1] if self._xs else 0.0
 
     def status(self, latency_ns: int = 0) -> ClockStatus:
         return ClockStatus(round(self._y0 + self._c - self._x0) - latency_ns, self.drift_ppm, math.nan, self.locked, self.points, self.segments, 0)

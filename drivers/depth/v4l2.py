@@ -48,7 +48,7 @@ import pathlib
 import select
 import struct
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -485,33 +485,33 @@ class V4L2DepthReader(DepthReader):
             raise
 
     # -- negotiation ------------------------------------------------------------------------------
-    def _enum_formats(self, fd: int, buf_type: int) -> list[str]:
-        out: list[str] = []
-        desc = raw.v4l2_fmtdesc()
+    def _enumerate(self, fd: int, request: int, arg: Any, what: str, **fields: Any) -> Iterator[Any]:
+        """Yield ``arg`` after each successful ``request`` with ``arg.index`` = 0, 1, ... (at most 64).
+
+        V4L2's enumeration idiom (ENUM_FMT, ENUM_FRAMESIZES, ENUM_FRAMEINTERVALS): EINVAL means "no more
+        entries" and ends the iteration; any other error raises as from ``_ioctl``. ``fields`` are set on
+        ``arg`` again before every call (the driver writes the whole struct back).
+        """
         for i in range(64):
-            desc.index = i
-            desc.type = buf_type
+            arg.index = i
+            for name, value in fields.items():
+                setattr(arg, name, value)
             try:
-                self._ioctl(fd, IOC.ENUM_FMT, desc, "VIDIOC_ENUM_FMT")
+                self._ioctl(fd, request, arg, what)
             except OSError as exc:
                 if _errno_of(exc) == errno.EINVAL:
-                    break
+                    return
                 raise
-            out.append(fourcc_to_str(desc.pixelformat))
-        return out
+            yield arg
+
+    def _enum_formats(self, fd: int, buf_type: int) -> list[str]:
+        descs = self._enumerate(fd, IOC.ENUM_FMT, raw.v4l2_fmtdesc(), "VIDIOC_ENUM_FMT", type=buf_type)
+        return [fourcc_to_str(desc.pixelformat) for desc in descs]
 
     def _enum_sizes(self, fd: int, fourcc: str) -> list[tuple[int, int]]:
         sizes: list[tuple[int, int]] = []
-        fs = raw.v4l2_frmsizeenum()
-        for i in range(64):
-            fs.index = i
-            fs.pixel_format = str_to_fourcc(fourcc)
-            try:
-                self._ioctl(fd, IOC.ENUM_FRAMESIZES, fs, "VIDIOC_ENUM_FRAMESIZES")
-            except OSError as exc:
-                if _errno_of(exc) == errno.EINVAL:
-                    break
-                raise
+        for fs in self._enumerate(fd, IOC.ENUM_FRAMESIZES, raw.v4l2_frmsizeenum(), "VIDIOC_ENUM_FRAMESIZES",
+                                  pixel_format=str_to_fourcc(fourcc)):  # fmt: skip
             if fs.type == raw.Frmsizetypes.DISCRETE:
                 sizes.append((fs.m1.discrete.width, fs.m1.discrete.height))
             else:  # stepwise/continuous: report the maximum; negotiation checks S_FMT's answer anyway
@@ -521,18 +521,8 @@ class V4L2DepthReader(DepthReader):
 
     def _enum_fps(self, fd: int, fourcc: str, width: int, height: int) -> list[float]:
         rates: list[float] = []
-        fi = raw.v4l2_frmivalenum()
-        for i in range(64):
-            fi.index = i
-            fi.pixel_format = str_to_fourcc(fourcc)
-            fi.width = width
-            fi.height = height
-            try:
-                self._ioctl(fd, IOC.ENUM_FRAMEINTERVALS, fi, "VIDIOC_ENUM_FRAMEINTERVALS")
-            except OSError as exc:
-                if _errno_of(exc) == errno.EINVAL:
-                    break
-                raise
+        for fi in self._enumerate(fd, IOC.ENUM_FRAMEINTERVALS, raw.v4l2_frmivalenum(), "VIDIOC_ENUM_FRAMEINTERVALS",
+                                  pixel_format=str_to_fourcc(fourcc), width=width, height=height):  # fmt: skip
             if fi.type == raw.Frmivaltypes.DISCRETE and fi.m1.discrete.numerator:
                 rates.append(fi.m1.discrete.denominator / fi.m1.discrete.numerator)
             else:

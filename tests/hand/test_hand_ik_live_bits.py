@@ -1,18 +1,27 @@
 """The live per-frame IK (numba kernel + Python angles) is bit-identical to the helper-based version it replaced.
 
 Replay re-annotates recordings made by the previous per-frame code and must reproduce them bit for bit, so
-``HandIK.solve`` is compared with a frozen copy of that code (hand_scalar_reference.py) and with the
-pure-Python flat version (``ScalarIK._solve_python``) on seeded clean, noisy and degenerate frames: every
-float by its bit pattern, every flag word exactly.
+on seeded clean, noisy and degenerate frames (every float by its bit pattern, every flag word exactly):
+- ``HandIK.solve``, and the same path with the kernel's own source run as Python (the numba dispatcher's
+  ``py_func``, what NUMBA_DISABLE_JIT=1 runs), are compared with a frozen copy of that code
+  (hand_scalar_reference.py);
+- the compiled kernel is compared with its Python source on every output buffer, including the
+  intermediate angle inputs and normalised quaternions, so a compiler-side change (fastmath, FMA
+  contraction, a numba upgrade) shows up as a kernel difference, not only as a changed end result.
 """
 
 from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
 from hand_poses import random_dof
 from hand_scalar_reference import ScalarIK as ReferenceScalarIK
 
+from bighand_capture.hand._scalar import ScalarIK
 from bighand_capture.hand.ik import HandIK, IKFlags, IKOptions
 from bighand_capture.hand.kinematics import forward_kinematics, quat_to_matrix
 from bighand_capture.hand.names import DIP_IDX, MCP_IDX, dof_index
@@ -72,19 +81,56 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
 
 
+def _python_kernel(sk: ScalarIK) -> Callable[..., Any]:
+    """The kernel's source as plain Python (skips when numba's JIT is off: then nothing is compiled)."""
+    py = getattr(sk._kernel, "py_func", None)
+    if py is None:
+        pytest.skip("numba JIT disabled (NUMBA_DISABLE_JIT): the kernel already runs as Python")
+    return py
+
+
+def _with_python_kernel(sk: ScalarIK) -> ScalarIK:
+    """A copy of ``sk`` whose ``solve`` runs the kernel's Python source instead of the compiled code
+    (``sk`` itself when numba's JIT is off: its kernel is the Python source already)."""
+    py = getattr(sk._kernel, "py_func", None)
+    if py is None:
+        return sk
+    py_sk = copy.copy(sk)
+    py_sk._kernel = py
+    return py_sk
+
+
+def _run_kernel(kernel: Callable[..., Any], sk: ScalarIK, pos: np.ndarray, quat: np.ndarray,
+                valid: np.ndarray | None) -> tuple[bool, list[np.ndarray]]:  # fmt: skip
+    """One raw kernel call as ``ScalarIK.solve`` makes it -> (palm usable, every output buffer).
+
+    The buffers ``solve`` leaves uninitialised (angle inputs, quaternions) start as NaN here, so rows the
+    kernel does not write compare equal too.
+    """
+    out = [np.full(63, np.nan), np.zeros(21, np.uint32), np.full(31, np.nan), np.zeros(31, np.uint32),
+           np.full(5, np.nan), np.full((5, 10), np.nan), np.full((6, 4), np.nan)]  # fmt: skip
+    given = np.ones(6, np.bool_) if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
+    palm_ok = kernel(np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(quat, dtype=np.float64), given,
+                     sk._fc, sk._pc, sk.tdm, sk.collinear_tol, sk.reach_tol, sk.qtol, *out)  # fmt: skip
+    return bool(palm_ok), out
+
+
 @pytest.mark.parametrize("pip_plane", ["tdm", "sensor"])
 @pytest.mark.parametrize("collinear_tol_mm", [1.0, 0.0])
 def test_live_path_bit_identical_to_previous_version(shape: HandShape, left_shape: HandShape, pip_plane: str,
                                                      collinear_tol_mm: float) -> None:  # fmt: skip
+    """``HandIK.solve`` (compiled kernel) and the same path on the kernel's Python source reproduce the frozen
+    helper-based version bit for bit, and the frames reach every flag (so every branch was compared)."""
     opt = IKOptions(pip_plane=pip_plane, collinear_tol_mm=collinear_tol_mm)
     for s, seed in ((shape, 1), (left_shape, 2)):
         ik = HandIK(s, options=opt)
         ref = ReferenceScalarIK(ik.frames, opt)
+        py_sk = _with_python_kernel(ik._scalar)
         seen = 0
         for pos, quat, valid in _frames(s, seed, 400):
             fr = ik.solve(pos, quat, valid)
             j, d, jf, df, ex = ref.solve(pos, quat, None if valid is None else np.asarray(valid, bool))
-            py = ik._scalar._solve_python(pos, quat, None if valid is None else np.asarray(valid, bool))
+            py = py_sk.solve(pos, quat, None if valid is None else np.asarray(valid, bool))
             for got in ((fr.joints_mm, fr.dof, fr.joint_flags, fr.dof_flags, fr.reach_excess_mm), py):
                 np.testing.assert_array_equal(_bits(got[0]), _bits(j))
                 np.testing.assert_array_equal(_bits(got[1]), _bits(d))
@@ -99,6 +145,30 @@ def test_live_path_bit_identical_to_previous_version(shape: HandShape, left_shap
         if pip_plane == "tdm":
             expected |= IKFlags.SIDE_CONFLICT | (IKFlags.COLLINEAR if collinear_tol_mm > 0 else 0)
         assert seen & expected == expected, IKFlags(seen)
+
+
+@pytest.mark.parametrize("pip_plane", ["tdm", "sensor"])
+def test_compiled_kernel_bit_identical_to_its_python_source(shape: HandShape, left_shape: HandShape,
+                                                            pip_plane: str) -> None:  # fmt: skip
+    """Every output buffer of the compiled kernel has the bits its source gives when run as Python."""
+    opt = IKOptions(pip_plane=pip_plane)
+    palm_seen: set[bool] = set()
+    for s, seed in ((shape, 5), (left_shape, 6)):
+        sk = HandIK(s, options=opt)._scalar
+        compiled, python = sk._kernel, _python_kernel(sk)
+        assert compiled is not python
+        for pos, quat, valid in _frames(s, seed, 300):
+            ok_c, out_c = _run_kernel(compiled, sk, pos, quat, valid)
+            ok_p, out_p = _run_kernel(python, sk, pos, quat, valid)
+            assert ok_c == ok_p
+            palm_seen.add(ok_c)
+            for got, want in zip(out_c, out_p, strict=True):
+                assert got.dtype == want.dtype and got.shape == want.shape
+                if got.dtype == np.float64:
+                    np.testing.assert_array_equal(_bits(got), _bits(want))
+                else:
+                    np.testing.assert_array_equal(got, want)
+    assert palm_seen == {True, False}
 
 
 def test_live_path_accepts_any_layout(shape: HandShape) -> None:

@@ -48,6 +48,9 @@ def make_frame(rng: np.random.Generator, k: int) -> DepthFrame:
     )
 
 
+TIMING_LOCKED_FROM_FRAME = 6  # the first frames are annotated while the clocks still warm up
+
+
 def make_annotation(
     rng: np.random.Generator, frame: DepthFrame, k: int
 ) -> FrameAnnotation:
@@ -58,6 +61,7 @@ def make_annotation(
             "rejected",
             "tracker_gap",
             sensor_gap_ns=rng.integers(-2_000_000, 2_000_000, 6),
+            timing_locked=k >= TIMING_LOCKED_FROM_FRAME,
         )
     valid = np.ones(21, bool)
     valid[7] = k % 3 != 0
@@ -72,6 +76,7 @@ def make_annotation(
         joint_valid=valid,
         joint_reason=tuple("" if v else "pip_degenerate" for v in valid),
         residuals_mm=rng.random(6),
+        timing_locked=k >= TIMING_LOCKED_FROM_FRAME,
     )
 
 

@@ -168,6 +168,7 @@ def test_round_trip_every_channel(tmp_path: Path, codec: str, compression: str) 
             assert (a is None and b is None) or np.array_equal(a, np.asarray(b)), name
         assert got.joint_reason == ann.joint_reason
         assert np.array_equal(got.residuals_mm, ann.residuals_mm)
+        assert got.timing_locked == ann.timing_locked
 
     events = list(reader.iter_raw())
     reads = [
@@ -536,6 +537,8 @@ def test_export_matches_annotations_and_resumes(tmp_path: Path) -> None:
 
     wanted = [a for a in put["annotations"] if a.annotated and a.joint_valid.all()]
     assert res.frames == len(wanted) > 0
+    assert res.timing_unlocked == sum(not a.timing_locked for a in wanted) > 0
+    assert "exported while a clock model was not yet locked" in (res.folder / ".complete").read_text()
     ann = read_annotation_file(res.folder / "annotation.txt")
     assert list(ann) == [f"image_D{i:08d}.png" for i in range(1, len(wanted) + 1)]
     frames = {f.sequence: f for f in put["frames"]}
@@ -565,6 +568,7 @@ def test_cli_inspect_recover_export(
     assert cli_main(["inspect", str(path), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["ok"] and rep["frames"]["by_sync_class"] == {"paired": 8, "rejected": 2}
+    assert rep["frames"]["timing_unlocked"] == 6  # frames 0-5 (helpers.TIMING_LOCKED_FROM_FRAME)
     assert rep["frames"]["rejected_by_reason"] == {"tracker_gap": 2}
     data = path.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) - 200])

@@ -26,10 +26,10 @@ def session():
     return generate(SPEC)
 
 
-def run(session, mode: str, ik_batch: int = 6) -> tuple[FrameProcessor, list[FrameResult]]:
+def run(session, mode: str, ik_batch: int = 6, **settings: int) -> tuple[FrameProcessor, list[FrameResult]]:
     ports = {f"S{i + 1}": p for i, p in enumerate(SENSOR_PORTS)}
     proc = FrameProcessor(ProcessorSettings(sensor_ports=ports, tracker_latency_ns=SPEC.tracker_floor_ns[0],
-                                            camera_latency_ns=SPEC.camera_floor_ns, sync_mode=mode),
+                                            camera_latency_ns=SPEC.camera_floor_ns, sync_mode=mode, **settings),
                           session.shape, demo_calibration(session), ik_batch=ik_batch)
     dec = {0: RecordDecoder(RecordFormat.POSITION_QUATERNION, unit=0, group_mode=True, ports=(0, 1, 2, 3)),
            1: RecordDecoder(RecordFormat.POSITION_QUATERNION, unit=1, group_mode=True, ports=(0, 1))}
@@ -141,3 +141,28 @@ def test_sync_loop_heartbeat_advances_while_idle() -> None:
     assert beats[0] >= before
     assert all(b1 > b0 for b0, b1 in itertools.pairwise(beats))
     assert all(t is not None and 0 < t <= 1.0 for _, t in turns)
+
+
+def test_annotations_say_whether_the_clocks_had_locked() -> None:
+    """Frames decided before every clock model locked (tracker 2 s; camera: its warm-up, 3 s here)
+    are annotated timing_locked=False and counted; from then on True (no reset in this session)."""
+    session = generate(DemoSpec(duration_s=4.0, seed=6))
+    proc, results = run(session, "nearest", camera_warmup_ns=3_000_000_000)
+    device_s = {int(s): (int(d) - int(session.frame_device_ns[0])) / 1e9
+                for s, d in zip(session.frame_sequence, session.frame_device_ns)}
+    ordered = sorted(results, key=lambda r: device_s[r.annotation.depth_sequence])
+    flags = [r.annotation.timing_locked for r in ordered]
+    first_locked = flags.index(True)
+    assert not any(flags[:first_locked]) and all(flags[first_locked:])
+    # locked once the camera clock has 3 s of device time; a frame is decided up to the deadline after it
+    assert device_s[ordered[first_locked - 1].annotation.depth_sequence] < 3.0
+    assert device_s[ordered[first_locked].annotation.depth_sequence] >= 3.0 - 0.16
+    st = proc.status()
+    assert st["timing"]["frames_timing_unlocked"] == first_locked
+    cam = next(s for s in st["timing"]["streams"] if s["name"] == "camera")
+    assert cam["locked"] and cam["warmup_remaining_s"] == 0.0
+    # the default warm-up (25 s) is not reached in 4 s: no frame counts as locked, and the status says so
+    proc, results = run(session, "nearest")
+    assert not any(r.annotation.timing_locked for r in results)
+    cam = next(s for s in proc.status()["timing"]["streams"] if s["name"] == "camera")
+    assert cam["locked"] is False and 20.0 < cam["warmup_remaining_s"] < 22.0

@@ -110,3 +110,39 @@ def test_envelope_fit_matches_the_hull_under_exponential_jitter():
     assert cc.line.mle_shape < 1.2
     assert np.percentile(err, 99) < 6.0
     assert np.percentile(err, 99) < np.percentile(err_hull, 99) + 1.0
+
+
+def test_fitted_clock_reports_locked_only_after_its_warmup():
+    """The line locks after 2 s, but a 60 frames/s device clock is not within the 20 us figure until
+    its warm-up (here 5 s); the status says the same, and a device reset starts the warm-up again."""
+    st = simulate(SimConfig(duration_s=12, seed=4, camera_wrap_ns=None))
+    cfg, cam = st.config, st.camera
+    cc = CameraClock(TimestampDomain.HARDWARE, latency_ns=cfg.camera_floor_ns, warmup_ns=5_000_000_000)
+    assert cc.warmup_remaining_ns == 5_000_000_000 and not cc.locked
+    span_s = []
+    for d, h in zip(cam.device_time_ns.tolist(), cam.host_ns.tolist()):
+        cc.observe(d, h)
+        span_s.append(((d - int(cam.device_time_ns[0])) / 1e9, cc.line.locked, cc.locked, cc.status().locked,
+                       cc.warmup_remaining_ns))
+    assert any(line and not ours for _, line, ours, _, _ in span_s)  # the line alone would say locked
+    for t, _, ours, reported, left in span_s:
+        assert ours == reported == (t >= 5.0)
+        assert abs(left - max(0.0, 5e9 - t * 1e9)) < 2
+    # device reset: a new segment, warm-up again (the drift is kept, the span is not)
+    h = int(cam.host_ns[-1])
+    for i in range(60):
+        cc.observe(1_000 + i * 16_666_667, h + (i + 1) * 16_666_667)
+    assert cc.stats().resets == 1 and not cc.locked
+    assert 3.9e9 < cc.warmup_remaining_ns < 4.1e9
+
+
+def test_warmup_zero_and_passthrough():
+    cc = CameraClock(TimestampDomain.HARDWARE, warmup_ns=0)
+    period = 16_666_667
+    for i in range(200):
+        cc.observe(i * period, 1_000_000 + i * period + 3_000_000)
+    assert cc.locked == cc.line.locked and cc.locked  # no warm-up: the line's own lock
+    v4l2 = CameraClock(TimestampDomain.V4L2_MONOTONIC)
+    assert v4l2.locked and v4l2.warmup_remaining_ns == 0
+    with pytest.raises(ValueError, match="warmup_ns"):
+        CameraClock(TimestampDomain.HARDWARE, warmup_ns=-1)

@@ -254,6 +254,12 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
                 False,
                 "true when joints are present (sync accepted and IK ran)",
             ),
+            (
+                "timing_locked",
+                "bool",
+                False,
+                "every clock model (camera, tracker units) was locked when the frame was decided",
+            ),
         ],
     ),
     "Status": (
