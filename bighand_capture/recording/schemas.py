@@ -21,6 +21,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from bighand_capture.recording import proto
 from bighand_capture.recording.annotation import BONES, FrameAnnotation
+from bighand_capture.timing.preroll import ClockPreroll
 
 PROFILE = "bighand"  # MCAP header profile of these files
 FORMAT_VERSION = "1"
@@ -47,6 +48,7 @@ TOPIC_TF = "/tf"  # foxglove.FrameTransforms
 TOPIC_STATUS = "/status"  # Status
 TOPIC_LOG = "/log"  # foxglove.Log
 TOPIC_MARKERS = "/session/markers"  # SessionMarker
+TOPIC_CLOCK_PREROLL = "/timing/clock_preroll"  # ClockPreroll, once, at a recording's start
 
 CAMERA_FRAME_ID = "camera_depth"
 
@@ -64,6 +66,7 @@ MESSAGE_CLASSES: dict[str, Any] = {
     TOPIC_STATUS: proto.Status,
     TOPIC_LOG: Log,
     TOPIC_MARKERS: proto.SessionMarker,
+    TOPIC_CLOCK_PREROLL: proto.ClockPreroll,
 }
 
 
@@ -174,6 +177,21 @@ def annotation_to_proto(ann: FrameAnnotation) -> Any:
     msg.joint_reason.extend(ann.joint_reason)
     msg.residuals_mm.extend(np.asarray(ann.residuals_mm, np.float64).ravel().tolist())
     return msg
+
+
+def preroll_to_proto(pre: ClockPreroll) -> Any:
+    """ClockPreroll -> the /timing/clock_preroll message (packed repeated fields)."""
+    msg = proto.ClockPreroll(camera_domain=pre.camera_domain)
+    msg.stream.extend(pre.stream.tolist())
+    msg.value.extend(pre.value.tolist())
+    msg.host_ns.extend(pre.host_ns.tolist())
+    return msg
+
+
+def preroll_from_proto(msg: Any) -> ClockPreroll:
+    """The /timing/clock_preroll message -> ClockPreroll (ValueError naming what is inconsistent)."""
+    return ClockPreroll(np.asarray(msg.stream, np.int64), np.asarray(msg.value, np.int64),
+                        np.asarray(msg.host_ns, np.int64), msg.camera_domain)
 
 
 def annotation_from_proto(msg: Any) -> FrameAnnotation:

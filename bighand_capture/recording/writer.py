@@ -46,6 +46,7 @@ from mcap.writer import Writer as McapWriter
 from bighand_capture.recording import proto
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
+from bighand_capture.timing.preroll import ClockPreroll
 from bighand_capture.recording.codecs import (
     CODECS,
     DEFAULT_CODEC,
@@ -564,6 +565,10 @@ class RecordingWriter:
     def put_status(self, capture_ns: int, state: str, values: dict[str, Any]) -> bool:
         """Service status (once a second)."""
         return self._put("status", (int(capture_ns), state, dict(values)))
+
+    def put_clock_preroll(self, capture_ns: int, preroll: ClockPreroll) -> bool:
+        """The clock observations fed to the clock models before the recording's first item (once)."""
+        return self._put("clock_preroll", (int(capture_ns), preroll))
 
     def put_log(self, capture_ns: int, level: str, name: str, message: str) -> bool:
         """A log event for /log; level is DEBUG|INFO|WARNING|ERROR|FATAL."""
@@ -1105,6 +1110,10 @@ class RecordingWriter:
         self._add(S.TOPIC_ANNOTATION, t, S.annotation_to_proto(ann).SerializeToString())
         if self.config.skeleton and ann.annotated:
             self._add(S.TOPIC_SKELETON, t, S.skeleton_scene_bytes(ann, t))
+
+    def _on_clock_preroll(self, capture_ns: int, preroll: ClockPreroll) -> None:
+        msg = S.preroll_to_proto(preroll)
+        self._add(S.TOPIC_CLOCK_PREROLL, self._epoch(capture_ns), msg.SerializeToString())
 
     def _on_status(self, capture_ns: int, state: str, values: dict[str, Any]) -> None:
         msg = proto.Status(

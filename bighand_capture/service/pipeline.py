@@ -49,6 +49,7 @@ from bighand_capture.service.merge import ArrivalMerger
 from bighand_capture.service.queues import BoundedQueue
 from bighand_capture.service.sessions import SessionInfo
 from bighand_capture.service.status import RateMeter
+from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame
 from drivers.trakstar.types import SensorFlags
 
@@ -71,6 +72,12 @@ class Processor(Protocol):
     def flush(self) -> list[Any]:
         """Decide every pending frame (end of stream)."""
 
+    def clock_preroll(self) -> ClockPreroll:
+        ...
+
+    def warm_clocks(self, preroll: ClockPreroll) -> None:
+        ...
+
     def reset(self) -> None:
         """Forget all state (a recording starts)."""
 
@@ -86,6 +93,7 @@ class Recorder(Protocol):
     def put_depth(self, frame: DepthFrame) -> bool: ...
     def put_results(self, results: list[Any]) -> bool: ...
     def put_status(self, status: dict[str, Any]) -> bool: ...
+    def put_clock_preroll(self, capture_ns: int, preroll: ClockPreroll) -> bool: ...
     def put_marker(self, capture_ns: int, text: str) -> bool: ...
     def put_log(self, capture_ns: int, level: str, text: str) -> bool: ...
     def close(self, reason: str) -> dict[str, Any]: ...
@@ -432,11 +440,20 @@ class Pipeline:
         self._emit(self.processor.flush())
 
     def _switch_epoch(self, epoch: int) -> None:
-        """End the current epoch and start ``epoch`` with fresh timing, sync and IK (as a replay starts)."""
+        """End the current epoch and start ``epoch`` with fresh timing, sync and IK (as a replay starts),
+        the clock models warmed by the pre-roll of what they saw before, which a recording of ``epoch``
+        stores first (timing/preroll.py): its replay starts from the same clock state."""
         self._flush_epoch()
         self._sync_epoch = epoch
         self.merger = ArrivalMerger(self.n_trackers + 1)
+        preroll = self.processor.clock_preroll()
         self.processor.reset()
+        self.processor.warm_clocks(preroll)
+        rec = self.recorder
+        if rec is not None and epoch == self.results_epoch:
+            t = int(preroll.host_ns[-1]) if len(preroll) else self.clock_ns()
+            if not rec.put_clock_preroll(t, preroll):
+                self.event("warning", "the recording's clock pre-roll could not be queued: its replay will differ")
 
     def _process(self, item: Any) -> None:
         if isinstance(item, TrackerChunk):

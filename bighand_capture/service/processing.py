@@ -32,7 +32,8 @@ from bighand_capture.service.status import Window
 from bighand_capture.sync import NO_GAP, SyncResult, Synchroniser, SyncStatus
 from bighand_capture.timing import CameraClock, CycleClock, report_period_ns
 from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS
-from drivers.depth.frame import DepthFrame, FrameFlags
+from bighand_capture.timing.preroll import CAMERA_STREAM, PREROLL_SPAN_NS, ClockLog, ClockPreroll
+from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.types import UNHEALTHY_FLAGS, SensorFlags, TrackerRecord
 
 _UNHEALTHY = int(UNHEALTHY_FLAGS)
@@ -110,6 +111,7 @@ class ProcessorSettings:
     tracker_latency_ns: int = 0
     camera_latency_ns: int = 0
     camera_warmup_ns: int = CAMERA_WARMUP_NS  # fitted camera clocks: device time before "locked"
+    clock_preroll_ns: int = PREROLL_SPAN_NS  # clock observations carried into a new recording (0: none)
     sync_mode: str = "nearest"
     bound_ns: int = 700_000
     deadline_ns: int = 150_000_000
@@ -207,11 +209,57 @@ class FrameProcessor:
         self._buf: list[tuple[list[int], list[float], list[float], list[bool]]] = [([], [], [], []) for _ in SENSOR_NAMES]
         self._buf_newest = 0
         self._buffered = 0
+        self.clock_log = ClockLog(settings.clock_preroll_ns)
+        self.preroll_observations = 0  # observations fed by warm_clocks (the recording's pre-roll)
+        self.preroll_span_ns = 0  # host-time span of that pre-roll
 
     def reset(self) -> None:
         """Start afresh (clock models, synchroniser, counters): called at a recording's first item, so the
         recording's annotations depend only on what the recording holds (replay reproduces them)."""
         self.__init__(self.settings, self.shape, self.calibration, ik_batch=self.ik_batch)  # type: ignore[misc]
+
+    def clock_preroll(self) -> ClockPreroll:
+        """The last ``clock_preroll_ns`` of observations fed to the clock models (for the next recording)."""
+        if self.settings.clock_preroll_ns <= 0:
+            return ClockPreroll.empty()
+        return self.clock_log.snapshot()
+
+    def warm_clocks(self, preroll: ClockPreroll) -> None:
+        """Feed a pre-roll to the clock models, in its order (a recording's start, live and in replay).
+
+        Only the clocks see it: no frame is paired and nothing is emitted. The observations join the
+        log, so back-to-back recordings carry the same history on.
+        """
+        if not len(preroll):
+            return
+        unknown = sorted(set(preroll.stream.tolist()) - set(self.clock.clocks) - {CAMERA_STREAM})
+        if unknown:
+            raise ValueError(f"clock pre-roll has observations of tracker unit(s) {unknown}; "
+                             f"this configuration has units {sorted(self.clock.clocks)}")
+        cam = None
+        if preroll.camera_domain:
+            cam = self._camera_clock_for(TimestampDomain(preroll.camera_domain))
+        observe, log = self.clock.observe, self.clock_log
+        for stream, value, host in zip(preroll.stream.tolist(), preroll.value.tolist(), preroll.host_ns.tolist()):
+            if stream == CAMERA_STREAM:
+                assert cam is not None  # ClockPreroll guarantees a domain with camera observations
+                cam.observe(value, host)
+            else:
+                observe(stream, value, host)
+            log.add(stream, value, host)
+        self.preroll_observations += len(preroll)
+        self.preroll_span_ns = max(self.preroll_span_ns, preroll.span_ns)
+        if log.camera_domain == "" and preroll.camera_domain:
+            log.camera_domain = preroll.camera_domain
+
+    def _camera_clock_for(self, domain: TimestampDomain) -> CameraClock:
+        """The camera clock for ``domain`` (a new one when the camera's timestamps changed domain)."""
+        cam = self.camera_clock
+        if cam is None or cam.domain is not domain:
+            cam = self.camera_clock = CameraClock(domain, latency_ns=self.settings.camera_latency_ns,
+                                                  warmup_ns=self.settings.camera_warmup_ns)
+            self.clock_log.camera_domain = domain.value
+        return cam
 
     def set_model(self, shape: HandShape, calibration: Calibration) -> None:
         """Use another hand shape / calibration from the next frame on (SIGHUP reload between sessions).
@@ -239,9 +287,11 @@ class FrameProcessor:
             unit = chunk.unit  # a chunk is one transport read of one unit
             sensor_of = self._port_sensor.get(unit, {})
             health, buf, observe = self.health, self._buf, self.clock.observe
+            log_add = self.clock_log.add
             for r in recs:
                 if r.counter != last_counter:
                     last_cap = observe(unit, r.counter, r.host_ns)
+                    log_add(unit, r.counter, r.host_ns)
                     last_counter = r.counter
                 caps.append(last_cap)
                 s = sensor_of.get(r.port)
@@ -293,10 +343,12 @@ class FrameProcessor:
 
     def add_depth(self, frame: DepthFrame) -> list[Any]:
         """Map a frame to capture time and queue it for pairing."""
-        if self.camera_clock is None:
-            self.camera_clock = CameraClock(frame.domain, latency_ns=self.settings.camera_latency_ns,
-                                            warmup_ns=self.settings.camera_warmup_ns)
-        cap = self.camera_clock.observe(frame.device_time_ns, frame.host_ns)
+        cam = self.camera_clock
+        if cam is None or cam.domain is not frame.domain:
+            cam = self._camera_clock_for(frame.domain)
+        cap = cam.observe(frame.device_time_ns, frame.host_ns)
+        if frame.device_time_ns is not None:
+            self.clock_log.add(CAMERA_STREAM, frame.device_time_ns, frame.host_ns)
         fid = self._next_frame_id
         self._next_frame_id += 1
         self._pending[fid] = frame
@@ -444,7 +496,8 @@ class FrameProcessor:
             "sensors": [h.to_dict() for h in self.health],
             "timing": {"streams": streams, "unit_offset_us": None if off is None else off / 1000.0,
                        "cycle_locked": self.clock.cycle_locked,
-                       "frames_timing_unlocked": self.timing_unlocked_frames},
+                       "frames_timing_unlocked": self.timing_unlocked_frames,
+                       "preroll_s": self.preroll_span_ns / 1e9},
             "sync": {"frames": self.frames, "decided": self.paired + sum(self.rejected.values()),
                      "paired": self.paired, "rejected": dict(self.rejected), "gap_us": gap,
                      "pending": len(self._pending), "flagged_frames": self.flagged_frames,

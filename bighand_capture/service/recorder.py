@@ -24,6 +24,7 @@ from bighand_capture.recording.writer import RecordingWriter, SessionInfo as Wri
 from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.processing import FrameResult, SampleBatch
 from bighand_capture.service.sessions import SessionInfo
+from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame
 
 log = logging.getLogger(__name__)
@@ -114,6 +115,10 @@ class SessionRecorder:
             elif isinstance(r, FrameResult):
                 ok &= self._count(self.writer.put_annotation(r.annotation))
         return ok
+
+    def put_clock_preroll(self, capture_ns: int, preroll: ClockPreroll) -> bool:
+        """The clock pre-roll the sync thread fed the recording's fresh clock models (once, at its start)."""
+        return self._count(self.writer.put_clock_preroll(capture_ns, preroll))
 
     def put_status(self, status: dict[str, Any]) -> bool:
         rec = status.get("recording", {})

@@ -69,9 +69,11 @@ class _PassthroughWriter(RecordingWriter):
 def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000) -> Any:
     """Raw reads, commands, depth metadata (no image decoding) and passthrough messages, by arrival time.
 
-    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta) and ("copy", topic, log_time, data)
+    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta), ("preroll", ClockPreroll message)
+    at once when the file has one (it precedes the reads and frames it must be applied before: they
+    wait in the heap), and ("copy", topic, log_time, data)
     for every message the output keeps verbatim (raw batches, commands, depth, calibration, transforms,
-    logs, markers, status); messages are written batched, so a heap
+    logs, markers, status, the pre-roll); messages are written batched, so a heap
     reorders them within ``reorder_window_ns`` (as ``RecordingReader.iter_raw`` does). This is the
     only pass over the messages: ``reader.integrity`` is filled here (``reader.problems()`` after it).
     """
@@ -108,6 +110,9 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000)
                     latest = arrival
             elif topic.startswith("/tracker/unit") and topic.endswith("/commands"):
                 yield ("copy", topic, rec.log_time, rec.data)
+            elif topic == S.TOPIC_CLOCK_PREROLL:
+                yield ("copy", topic, rec.log_time, rec.data)
+                yield ("preroll", proto.ClockPreroll.FromString(rec.data))
             elif topic in PASSTHROUGH_TOPICS:
                 yield ("copy", topic, rec.log_time, rec.data)
                 if topic == S.TOPIC_DEPTH_META:
@@ -216,7 +221,7 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                                  ("calibration.toml", "application/toml", calib.to_toml().encode())]),
     )
     merger = ArrivalMerger(n_units + 1)
-    frames = annotated = reads = 0
+    frames = annotated = reads = prerolls = 0
     first_ns: int | None = None
     last_ns = 0
     t0 = time.perf_counter()
@@ -252,6 +257,17 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
             if kind == "copy":
                 if not put_encoded(ev[1], ev[2], ev[3]):
                     put(put_encoded, ev[1], ev[2], ev[3])
+                continue
+            if kind == "preroll":
+                if first_ns is not None or prerolls:
+                    raise ReplayError(f"{inp}: a clock pre-roll after the recording's first items (or a second "
+                                      "one): the file was not written by one recording")
+                try:
+                    pre = S.preroll_from_proto(ev[1])
+                    processor.warm_clocks(pre)
+                except ValueError as exc:
+                    raise ReplayError(f"{inp}: {S.TOPIC_CLOCK_PREROLL}: {exc}") from None
+                prerolls += 1
                 continue
             if kind == "read":
                 _, unit, t, data, _transport = ev

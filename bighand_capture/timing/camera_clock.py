@@ -21,7 +21,9 @@ the per-run p99 exceeds 20 us in 6 of 40 runs after 10 s, 3 after 15 s, none aft
 17.3 / 17.4 us); an oracle given the true jitter shape still fails 5 of 40 after 10 s, so it is the
 data, not the fit. A second experiment on other streams gave 1 of 40 after 20 s (20.1 us) and none
 after 25 s (worst 15.6 us): hence 25 s. The frames before that are still mapped and paired; the
-service marks them (annotation ``timing_locked`` false) so a dataset build can tell.
+service marks them (annotation ``timing_locked`` false) so a dataset build can tell. The warm-up is
+paid once per service start or camera replug, not per recording: a recording's clocks start from a
+pre-roll of the last 30 s of observations (bighand_capture/timing/preroll.py).
 """
 
 from __future__ import annotations

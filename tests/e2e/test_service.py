@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from bighand_capture.recording import schemas as S
 from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.reader import RecordingReader
 from bighand_capture.service.checks import run_checks
@@ -214,6 +215,10 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     report = inspect_recording([path])
     assert report["frames"]["without_annotation"] == 0  # the stop decided and wrote every pending frame
     assert len(recorded) == report["depth"]["frames"] > 90
+    # the clocks' observations before the start are in the file: the replay starts from the same state
+    prerolls = [msg for _t, _lt, msg, _p in RecordingReader([path]).iter_messages([S.TOPIC_CLOCK_PREROLL])]
+    assert len(prerolls) == 1 and len(prerolls[0].host_ns) > 30 and prerolls[0].camera_domain
     out = tmp_path / "replayed.mcap"
     replay_recording(path, out)
     assert annotations(out) == recorded
+    assert report["channels"][S.TOPIC_CLOCK_PREROLL] == inspect_recording([out])["channels"][S.TOPIC_CLOCK_PREROLL] == 1

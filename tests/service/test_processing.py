@@ -31,25 +31,33 @@ def run(session, mode: str, ik_batch: int = 6, **settings: int) -> tuple[FramePr
     proc = FrameProcessor(ProcessorSettings(sensor_ports=ports, tracker_latency_ns=SPEC.tracker_floor_ns[0],
                                             camera_latency_ns=SPEC.camera_floor_ns, sync_mode=mode, **settings),
                           session.shape, demo_calibration(session), ik_batch=ik_batch)
+    out = feed(proc, merged_items(session))
+    out += proc.flush()
+    return proc, [r for r in out if isinstance(r, FrameResult)]
+
+
+def merged_items(session) -> list:
+    """The session's decoded tracker chunks and (imageless) depth frames in the sync thread's order."""
     dec = {0: RecordDecoder(RecordFormat.POSITION_QUATERNION, unit=0, group_mode=True, ports=(0, 1, 2, 3)),
            1: RecordDecoder(RecordFormat.POSITION_QUATERNION, unit=1, group_mode=True, ports=(0, 1))}
     merger = ArrivalMerger(3)
-    out: list = []
+    items: list = []
     blank = np.zeros((0, 0), np.uint16)
     for r in session.reads:
         chunk = TrackerChunk(r.unit, r.host_ns, r.data, dec[r.unit].feed(r.data, r.host_ns))
-        for it in merger.push(r.unit, r.host_ns, chunk):
-            out += proc.add_tracker(it) if isinstance(it, TrackerChunk) else proc.add_depth(it)
-        del chunk
+        items += merger.push(r.unit, r.host_ns, chunk)
     for i in range(len(session.frame_host_ns)):
         f = DepthFrame(blank, 0.000125, 640, 480, "Z16 ", int(session.frame_device_ns[i]), TimestampDomain.HARDWARE,
                        int(session.frame_sequence[i]), int(session.frame_host_ns[i]))
-        for it in merger.push(2, f.host_ns, f):
-            out += proc.add_tracker(it) if isinstance(it, TrackerChunk) else proc.add_depth(it)
-    for it in merger.flush():
+        items += merger.push(2, f.host_ns, f)
+    return items + merger.flush()
+
+
+def feed(proc: FrameProcessor, items: list) -> list:
+    out: list = []
+    for it in items:
         out += proc.add_tracker(it) if isinstance(it, TrackerChunk) else proc.add_depth(it)
-    out += proc.flush()
-    return proc, [r for r in out if isinstance(r, FrameResult)]
+    return out
 
 
 def _errors(session, results: list[FrameResult]) -> np.ndarray:
@@ -110,6 +118,14 @@ class _NullProcessor:
         return []
 
     def reset(self) -> None:
+        pass
+
+    def clock_preroll(self):
+        from bighand_capture.timing.preroll import ClockPreroll
+
+        return ClockPreroll.empty()
+
+    def warm_clocks(self, preroll) -> None:
         pass
 
     def status(self) -> dict:

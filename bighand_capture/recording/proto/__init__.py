@@ -26,6 +26,7 @@ _TYPES = {
     "int32": _F.TYPE_INT32,
     "uint32": _F.TYPE_UINT32,
     "sint64": _F.TYPE_SINT64,
+    "sint32": _F.TYPE_SINT32,
     "bool": _F.TYPE_BOOL,
     "string": _F.TYPE_STRING,
     "bytes": _F.TYPE_BYTES,
@@ -289,6 +290,15 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
             ("file_index", "uint32", False, "index of this file in the rotated set"),
         ],
     ),
+    "ClockPreroll": (
+        "Clock observations before a recording's start, fed to its clock models first (timing/preroll.py).",
+        [
+            ("stream", "sint32", True, "per observation: tracker unit index (0-based), or -1 for the camera"),
+            ("value", "int64", True, "per observation: the unit's report counter, or the camera's device time, ns"),
+            ("host_ns", "int64", True, "per observation: host CLOCK_MONOTONIC ns of its arrival"),
+            ("camera_domain", "string", False, "timestamp domain of the camera observations ('' if none)"),
+        ],
+    ),
 }
 
 
@@ -346,8 +356,10 @@ CompressedDepth = _cls("CompressedDepth")
 HandAnnotation = _cls("HandAnnotation")
 Status = _cls("Status")
 SessionMarker = _cls("SessionMarker")
+ClockPreroll = _cls("ClockPreroll")
 
 __all__ = [
+    "ClockPreroll",
     "CompressedDepth",
     "DepthFrameMeta",
     "HandAnnotation",

@@ -1,0 +1,117 @@
+"""Clock pre-roll: the last seconds of clock observations, carried into a new recording.
+
+Timing, sync and IK restart at each recording's start so that a file alone determines its
+annotations (replay reproduces them bit for bit). Restarting the clock models from nothing would cost
+every recording its clocks' warm-up (tracker 2 s; a camera clock fitted from device timestamps 25 s,
+see camera_clock.py). Instead the service keeps a log of the observations its clock models were fed
+(tracker unit + report counter + arrival; camera device time + arrival) and, at a recording's start,
+feeds the last ``span_ns`` of it into the fresh clock models and writes the same observations into the
+recording (``/timing/clock_preroll``). Replay feeds that message before the recording's first item, so
+it starts from the same clock state as the live service did. The log holds numbers only (no images,
+no poses): 30 s at 2 x 720 reports/s + 60 frames/s is ~45k entries, ~0.7 MB in a recording.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["CAMERA_STREAM", "PREROLL_SPAN_NS", "ClockLog", "ClockPreroll"]
+
+#: ``stream`` value of camera observations (tracker observations carry their unit index, >= 0)
+CAMERA_STREAM = -1
+#: default span of the pre-roll: the camera warm-up (25 s) plus margin
+PREROLL_SPAN_NS = 30_000_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class ClockPreroll:
+    """Clock observations in the order the clock models were fed them.
+
+    ``stream`` (n,) int64: tracker unit index, or :data:`CAMERA_STREAM`; ``value`` (n,) int64: the
+    unit's report counter, or the camera's device time (ns); ``host_ns`` (n,) int64 arrival time;
+    ``camera_domain``: the camera clock's timestamp domain (drivers.depth.frame.TimestampDomain
+    value), '' when there is no camera observation.
+    """
+
+    stream: np.ndarray
+    value: np.ndarray
+    host_ns: np.ndarray
+    camera_domain: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.stream)
+        if len(self.value) != n or len(self.host_ns) != n:
+            raise ValueError(
+                f"ClockPreroll: stream, value and host_ns must have one length, got {n}, {len(self.value)}, "
+                f"{len(self.host_ns)}"
+            )
+        if n and bool((self.stream == CAMERA_STREAM).any()) and not self.camera_domain:
+            raise ValueError("ClockPreroll: camera observations need camera_domain")
+        if n and int(self.stream.min()) < CAMERA_STREAM:
+            raise ValueError(f"ClockPreroll: stream {int(self.stream.min())} is neither a unit (>= 0) nor the camera (-1)")
+
+    def __len__(self) -> int:
+        return len(self.stream)
+
+    @property
+    def span_ns(self) -> int:
+        """Host time from the first observation to the last (0 when empty)."""
+        return int(self.host_ns[-1] - self.host_ns[0]) if len(self.host_ns) else 0
+
+    @classmethod
+    def empty(cls) -> ClockPreroll:
+        """No observations (a recording started with the service, or a file from before pre-rolls)."""
+        z = np.zeros(0, np.int64)
+        return cls(z, z, z, "")
+
+
+class ClockLog:
+    """A bounded log of the clock observations fed to the clock models (the source of a pre-roll).
+
+    ``add`` is on the sync thread's per-record path: three list appends; trimming to ``span_ns`` of
+    host time happens in amortised batches.
+    """
+
+    def __init__(self, span_ns: int = PREROLL_SPAN_NS) -> None:
+        if span_ns < 0:
+            raise ValueError(f"span_ns={span_ns} must be >= 0")
+        self.span_ns = int(span_ns)
+        self._stream: list[int] = []
+        self._value: list[int] = []
+        self._host: list[int] = []
+        self._trim_at = 4096
+        self.camera_domain = ""
+
+    def add(self, stream: int, value: int, host_ns: int) -> None:
+        """One observation (tracker: unit, counter; camera: CAMERA_STREAM, device ns) at its arrival."""
+        self._stream.append(stream)
+        self._value.append(value)
+        self._host.append(host_ns)
+        if len(self._host) >= self._trim_at:
+            self._trim()
+
+    def _trim(self) -> None:
+        # arrival order is the merger's (non-decreasing host time), so the cut is a bisection
+        cut = bisect_left(self._host, self._host[-1] - self.span_ns)
+        if cut:
+            del self._stream[:cut], self._value[:cut], self._host[:cut]
+        self._trim_at = max(4096, 2 * len(self._host))
+
+    def __len__(self) -> int:
+        return len(self._host)
+
+    def snapshot(self) -> ClockPreroll:
+        """The observations of the last ``span_ns`` of host time, as arrays."""
+        if not self._host:
+            return ClockPreroll.empty()
+        self._trim()
+        has_camera = CAMERA_STREAM in self._stream
+        return ClockPreroll(
+            np.array(self._stream, np.int64),
+            np.array(self._value, np.int64),
+            np.array(self._host, np.int64),
+            self.camera_domain if has_camera else "",
+        )
