@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -83,10 +84,10 @@ def _print_summary(s: dict[str, Any]) -> None:
                  f"frames flagged by the reader: {s['frames_flagged_by_reader']}")
     clocks = ", ".join(
         f"{name} locked" if t["locked"] else
-        f"{name} warming up ({t['warmup_remaining_s']:.0f} s to go)" if t.get("warmup_remaining_s") else f"{name} not locked"
+        f"{name} warming up ({math.ceil(t['warmup_remaining_s'])} s to go)" if t.get("warmup_remaining_s") else f"{name} not locked"
         for name, t in s["timing"].items())
     lines.append(f"  timing        {clocks}; {s['frames_timing_unlocked']} of {s['frames']} frames annotated before "
-                 f"every clock had locked (timing_locked=false)")
+                 "every clock had locked (timing_unlocked)")
     w = s["writer"]
     files = s["files"] or []
     lines.append(f"  recording     {', '.join(files)} ({(w.get('bytes') or 0) / 1e6:.1f} MB, {w.get('annotations')} "

@@ -44,7 +44,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
         last = t if last is None else max(last, t)
         if topic == S.TOPIC_ANNOTATION:
             sync[msg.sync_class] += 1
-            if not msg.timing_locked:
+            if msg.timing_unlocked:
                 frames_timing_unlocked += 1
             if msg.sync_class == "rejected":
                 reasons[msg.sync_reason or "unspecified"] += 1
@@ -144,7 +144,7 @@ def format_report(r: dict[str, Any]) -> str:
     )
     if f.get("timing_unlocked"):
         lines.append(f"timing: {f['timing_unlocked']} annotations decided before every clock model had locked "
-                     "(timing_locked=false: clocks warming up)")
+                     "(timing_unlocked: clocks warming up)")
     g = r["gap_ns"]
     if g["count"]:
         lines.append(

@@ -160,7 +160,7 @@ def annotation_to_proto(ann: FrameAnnotation) -> Any:
         sync_class=ann.sync_class,
         sync_reason=ann.sync_reason,
         annotated=ann.annotated,
-        timing_locked=bool(ann.timing_locked),
+        timing_unlocked=not ann.timing_locked,
     )
     if ann.sensor_gap_ns is not None:
         msg.sensor_gap_ns.extend(np.asarray(ann.sensor_gap_ns, np.int64).tolist())
@@ -212,7 +212,7 @@ def annotation_from_proto(msg: Any) -> FrameAnnotation:
         joint_valid=arr(msg.joint_valid, bool, (-1,)),
         joint_reason=tuple(msg.joint_reason),
         residuals_mm=np.asarray(msg.residuals_mm, np.float64),
-        timing_locked=msg.timing_locked,
+        timing_locked=not msg.timing_unlocked,
     )
 
 

@@ -23,6 +23,7 @@ from bighand_capture.service.pipeline import Pipeline
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.recorder import SessionRecorder
 from bighand_capture.service.sessions import SessionInfo
+from bighand_capture.timing.preroll import preroll_span_ns
 from drivers.trakstar.types import RecordFormat
 
 log = logging.getLogger(__name__)
@@ -37,6 +38,8 @@ def processor_settings(config: Config) -> ProcessorSettings:
         tracker_latency_ns=int(config.tracker.latency_us * 1000),
         camera_latency_ns=int(config.camera.latency_us * 1000),
         camera_warmup_ns=int(config.camera.clock_warmup_s * 1e9),
+        # a pre-roll shorter than the warm-up could never carry a locked camera clock into a recording
+        clock_preroll_ns=preroll_span_ns(int(config.camera.clock_warmup_s * 1e9)),
         sync_mode=config.sync.mode,
         bound_ns=int(config.sync.bound_us * 1000),
     )

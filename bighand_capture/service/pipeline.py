@@ -446,14 +446,17 @@ class Pipeline:
         self._flush_epoch()
         self._sync_epoch = epoch
         self.merger = ArrivalMerger(self.n_trackers + 1)
-        preroll = self.processor.clock_preroll()
-        self.processor.reset()
-        self.processor.warm_clocks(preroll)
+        # the sources restart their report counters at 0 in the new epoch (DeviceThread -> rebase)
+        preroll = self.processor.clock_preroll().with_counters_restarted()
         rec = self.recorder
         if rec is not None and epoch == self.results_epoch:
+            # queued before the feed below (~0.5 s of CPU for 30 s of observations): the readers have queued
+            # the recording's first raw items already, and replay waits only so long for the pre-roll
             t = int(preroll.host_ns[-1]) if len(preroll) else self.clock_ns()
             if not rec.put_clock_preroll(t, preroll):
                 self.event("warning", "the recording's clock pre-roll could not be queued: its replay will differ")
+        self.processor.reset()
+        self.processor.warm_clocks(preroll)
 
     def _process(self, item: Any) -> None:
         if isinstance(item, TrackerChunk):

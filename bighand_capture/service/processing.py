@@ -258,6 +258,10 @@ class FrameProcessor:
         if cam is None or cam.domain is not domain:
             cam = self.camera_clock = CameraClock(domain, latency_ns=self.settings.camera_latency_ns,
                                                   warmup_ns=self.settings.camera_warmup_ns)
+            if self.clock_log.camera_domain != domain.value:
+                # the earlier camera observations are on the old domain's clock: a pre-roll labels all its
+                # camera observations with one domain, and the new clock never saw them
+                self.clock_log.drop_stream(CAMERA_STREAM)
             self.clock_log.camera_domain = domain.value
         return cam
 

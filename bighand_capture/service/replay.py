@@ -66,7 +66,15 @@ class _PassthroughWriter(RecordingWriter):
         self._add(topic, log_time_ns, data)
 
 
-def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000) -> Any:
+#: how long into a recording replay holds its raw items back waiting for the clock pre-roll: the sync
+#: thread queues it when it reaches the recording's first item, while the readers queue that item's raw
+#: bytes at once, so the pre-roll lands in the file as late as the sync thread's backlog (its queue holds
+#: 8192 items, ~5 s of input); the reorder window alone (2 s) would let the first reads through before it
+PREROLL_WAIT_NS = 10_000_000_000
+
+
+def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
+                preroll_wait_ns: int = PREROLL_WAIT_NS) -> Any:
     """Raw reads, commands, depth metadata (no image decoding) and passthrough messages, by arrival time.
 
     Yields ("read", unit, arrival_ns, data, transport), ("depth", meta), ("preroll", ClockPreroll message)
@@ -74,11 +82,14 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000)
     wait in the heap), and ("copy", topic, log_time, data)
     for every message the output keeps verbatim (raw batches, commands, depth, calibration, transforms,
     logs, markers, status, the pre-roll); messages are written batched, so a heap
-    reorders them within ``reorder_window_ns`` (as ``RecordingReader.iter_raw`` does). This is the
+    reorders them within ``reorder_window_ns`` (as ``RecordingReader.iter_raw`` does), and within
+    ``preroll_wait_ns`` of the first arrival until the pre-roll has come (see PREROLL_WAIT_NS). This is the
     only pass over the messages: ``reader.integrity`` is filled here (``reader.problems()`` after it).
     """
     heap: list[tuple[int, int, tuple[Any, ...]]] = []
     seq = 0
+    first_arrival: int | None = None
+    waiting = True  # for the pre-roll: until it comes, or preroll_wait_ns of arrivals have gone by
     reader.integrity = []
     for path in reader.paths:
         integ = Integrity(path)
@@ -113,6 +124,7 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000)
             elif topic == S.TOPIC_CLOCK_PREROLL:
                 yield ("copy", topic, rec.log_time, rec.data)
                 yield ("preroll", proto.ClockPreroll.FromString(rec.data))
+                waiting = False
             elif topic in PASSTHROUGH_TOPICS:
                 yield ("copy", topic, rec.log_time, rec.data)
                 if topic == S.TOPIC_DEPTH_META:
@@ -121,7 +133,12 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000)
                     seq += 1
                     latest = meta.host_ns
             if latest is not None:
-                while heap and heap[0][0] < latest - reorder_window_ns:
+                if first_arrival is None:
+                    first_arrival = latest
+                if waiting and latest - first_arrival >= preroll_wait_ns:
+                    waiting = False
+                window = preroll_wait_ns if waiting else reorder_window_ns
+                while heap and heap[0][0] < latest - window:
                     yield heapq.heappop(heap)[2]
     while heap:
         yield heapq.heappop(heap)[2]

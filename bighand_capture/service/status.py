@@ -17,6 +17,7 @@ the writer records it once a second). Its sections:
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -149,7 +150,7 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
         name = st.get("name", "?")
         if st.get("locked") is False:
             left = st.get("warmup_remaining_s")
-            why = f" (warming up, {left:.0f} s to go)" if left else ""
+            why = f" (warming up, {math.ceil(left)} s to go)" if left else ""
             add(AMBER, f"timing.{name}.locked", f"{name} clock model not locked{why}")
         d = st.get("drift_ppm")
         if st.get("locked") and d is not None and abs(d) > th.drift_amber_ppm:  # unlocked: not yet meaningful

@@ -8,7 +8,9 @@ see camera_clock.py). Instead the service keeps a log of the observations its cl
 feeds the last ``span_ns`` of it into the fresh clock models and writes the same observations into the
 recording (``/timing/clock_preroll``). Replay feeds that message before the recording's first item, so
 it starts from the same clock state as the live service did. The log holds numbers only (no images,
-no poses): 30 s at 2 x 720 reports/s + 60 frames/s is ~45k entries, ~0.7 MB in a recording.
+no poses): 30 s at 2 x 720 reports/s + 60 frames/s is ~45k entries, ~0.5 MB in a recording
+(bench/results/clock_preroll.json: 465 kB). A camera warm-up configured above 25 s lengthens the span
+to the warm-up + 5 s (:func:`preroll_span_ns`).
 """
 
 from __future__ import annotations
@@ -18,12 +20,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CAMERA_STREAM", "PREROLL_SPAN_NS", "ClockLog", "ClockPreroll"]
+__all__ = ["CAMERA_STREAM", "PREROLL_MARGIN_NS", "PREROLL_SPAN_NS", "ClockLog", "ClockPreroll", "preroll_span_ns"]
 
 #: ``stream`` value of camera observations (tracker observations carry their unit index, >= 0)
 CAMERA_STREAM = -1
 #: default span of the pre-roll: the camera warm-up (25 s) plus margin
 PREROLL_SPAN_NS = 30_000_000_000
+#: how much longer than the camera warm-up a pre-roll spans (the margin of the default)
+PREROLL_MARGIN_NS = 5_000_000_000
+
+
+def preroll_span_ns(camera_warmup_ns: int) -> int:
+    """Pre-roll span for a camera warm-up: the default 30 s, or longer for a longer warm-up, so that a
+    recording started after the warm-up still starts locked (a shorter pre-roll could never lock it)."""
+    return max(PREROLL_SPAN_NS, int(camera_warmup_ns) + PREROLL_MARGIN_NS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +70,21 @@ class ClockPreroll:
     def span_ns(self) -> int:
         """Host time from the first observation to the last (0 when empty)."""
         return int(self.host_ns[-1] - self.host_ns[0]) if len(self.host_ns) else 0
+
+    def with_counters_restarted(self) -> ClockPreroll:
+        """The same observations, each unit's counters shifted so that its newest is -1.
+
+        The tracker sources restart their decoders at each recording's start (report counter 0, so that a
+        fresh decoder in replay gives the same counters), and the first record of the new epoch is the one
+        after the newest of the pre-roll. Shifted thus, the pre-roll and the recording form one continuous
+        counter sequence: the clock carries on instead of seeing a counter reset (a lost record at the
+        boundary is then found from arrival times, as anywhere in a stream).
+        """
+        value = self.value.copy()
+        for unit in np.unique(self.stream[self.stream != CAMERA_STREAM]).tolist():
+            m = self.stream == unit
+            value[m] -= int(value[m].max()) + 1
+        return ClockPreroll(self.stream, value, self.host_ns, self.camera_domain)
 
     @classmethod
     def empty(cls) -> ClockPreroll:
@@ -102,6 +127,15 @@ class ClockLog:
 
     def __len__(self) -> int:
         return len(self._host)
+
+    def drop_stream(self, stream: int) -> None:
+        """Forget every observation of ``stream`` (the camera's timestamps changed domain: its earlier
+        device times are on another clock and must not reach the next camera clock's pre-roll)."""
+        keep = [i for i, s in enumerate(self._stream) if s != stream]
+        if len(keep) != len(self._stream):
+            self._stream = [self._stream[i] for i in keep]
+            self._value = [self._value[i] for i in keep]
+            self._host = [self._host[i] for i in keep]
 
     def snapshot(self) -> ClockPreroll:
         """The observations of the last ``span_ns`` of host time, as arrays."""

@@ -210,6 +210,10 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     built.service.handle({"cmd": "record.start", "subject": "s01", "session": "mid"})
     wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
     summary = p.stop_recording()
+    # the recording's clocks carried on from the pre-roll: no tracker counter reset at its start or stop
+    # (the sources restart their counters at 0 there; the pre-roll's are renumbered to end at -1)
+    assert p.processor.status()["timing"]["preroll_s"] > 0
+    assert all(c.resets == 0 for c in p.processor.clock.clocks.values())
     path = Path(summary["files"][0])
     recorded = annotations(path)
     report = inspect_recording([path])

@@ -8,6 +8,7 @@ import pytest
 from bighand_capture.recording import schemas as S
 from bighand_capture.service.demo_fixture import demo_calibration
 from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, generate
+from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.processing import FrameProcessor, FrameResult, ProcessorSettings, SampleBatch
 from bighand_capture.timing.preroll import CAMERA_STREAM, ClockLog, ClockPreroll
 from tests.service.test_processing import feed, merged_items
@@ -127,3 +128,114 @@ def test_clock_log_keeps_the_last_span_in_order() -> None:
     assert snap.host_ns[0] >= 10 * 19_999 - 1_000 and np.all(np.diff(snap.host_ns) > 0)
     assert np.array_equal(snap.value, snap.host_ns // 10) and np.array_equal(snap.stream, snap.value % 2)
     assert len(log) < 5_000  # bounded memory: trimmed, not only at snapshot time
+
+
+def test_a_camera_domain_change_leaves_the_old_domains_observations_out(session) -> None:
+    """After the camera's timestamps change domain (e.g. a replug onto another backend), the pre-roll
+    holds only the new domain's observations: the old ones are on another clock, and the new camera
+    clock never saw them, so a warmed clock must not either."""
+    from drivers.depth.frame import DepthFrame, TimestampDomain
+
+    before, _ = _split(session)
+    live = _processor(session)
+    feed(live, before)
+    last = max(it.host_ns for it in before)
+    blank = np.zeros((0, 0), np.uint16)
+    period = 16_666_667
+    new = [DepthFrame(blank, 0.000125, 640, 480, "Z16 ", last + k * period - 2_000_000, TimestampDomain.SYSTEM,
+                      100_000 + k, last + k * period) for k in range(1, 31)]
+    feed(live, new)
+    pre = live.clock_preroll()
+    cam_values = pre.value[pre.stream == CAMERA_STREAM].tolist()
+    assert pre.camera_domain == "system" and cam_values == [f.device_time_ns for f in new]
+    warmed = _processor(session)
+    warmed.warm_clocks(pre)
+    assert warmed.camera_clock.domain is TimestampDomain.SYSTEM
+    assert warmed.camera_clock.stats() == live.camera_clock.stats()
+    assert warmed.camera_clock.status() == live.camera_clock.status()
+
+
+def test_the_preroll_spans_a_configured_warmup_longer_than_the_default() -> None:
+    """camera.clock_warmup_s may be set above 25 s: a 30 s pre-roll could then never carry a locked
+    camera clock into a recording (every recording would start warming up again)."""
+    import tomllib
+    from pathlib import Path
+
+    from bighand_capture.service.config import parse_config
+    from bighand_capture.service.factory import processor_settings
+
+    example = Path(__file__).resolve().parents[2] / "systemd" / "bighand-capture.toml"
+    data = tomllib.loads(example.read_text())
+    assert processor_settings(parse_config(data)).clock_preroll_ns == 30_000_000_000  # 25 s warm-up
+    data["camera"]["clock_warmup_s"] = 60.0
+    settings = processor_settings(parse_config(data))
+    assert settings.camera_warmup_ns == 60_000_000_000
+    assert settings.clock_preroll_ns >= settings.camera_warmup_ns + 5_000_000_000
+
+
+def test_replay_applies_a_preroll_written_seconds_after_the_first_raw_reads(tmp_path) -> None:
+    """The readers queue a recording's raw reads at once; the sync thread queues the pre-roll when it
+    reaches the first of them, so under load it lands in the file seconds later. Replay must still feed
+    it before the first read (a 2 s reorder window alone let the reads through: ReplayError)."""
+    from bighand_capture.recording.reader import RecordingReader
+    from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
+    from bighand_capture.service.replay import _iter_input
+
+    path = tmp_path / "late_preroll.mcap"
+    w = RecordingWriter(WriterConfig(path), SessionInfo(0, subject="s", session="t"))
+    w.start()
+    t0, step = 5_000_000_000, 10_000_000
+    for k in range(400):  # 4 s of reads before the pre-roll reaches the file
+        assert w.put_tracker_raw(0, bytes([k % 256]), t0 + k * step, "usb")
+    pre = ClockPreroll(np.zeros(3, np.int64), np.arange(3, dtype=np.int64),
+                       t0 - 3_000 + np.arange(3, dtype=np.int64) * 1_000, "")
+    assert w.put_clock_preroll(int(pre.host_ns[-1]), pre)
+    for k in range(400, 500):
+        assert w.put_tracker_raw(0, bytes([k % 256]), t0 + k * step, "usb")
+    w.close()
+    kinds = [ev[0] for ev in _iter_input(RecordingReader(path)) if ev[0] != "copy"]
+    assert kinds.count("preroll") == 1 and kinds.count("read") == 500
+    assert kinds[0] == "preroll"
+
+
+def _restart_counters(items: list) -> list:
+    """The items as a rebased source delivers them after a recording's start: each unit's report counter
+    restarts at 0 (DeviceThread -> rebase), everything else unchanged."""
+    import dataclasses
+
+    first: dict[int, int] = {}
+    out = []
+    for it in items:
+        if isinstance(it, TrackerChunk) and it.records:
+            base = first.setdefault(it.unit, it.records[0].counter)
+            recs = [dataclasses.replace(r, counter=r.counter - base) for r in it.records]
+            it = TrackerChunk(it.unit, it.host_ns, it.data, recs, it.sent)
+        out.append(it)
+    return out
+
+
+def test_restarted_counters_continue_the_renumbered_preroll(session) -> None:
+    """After a recording's start the sources count reports from 0 again. The pre-roll renumbered to end at
+    -1 per unit makes one continuous sequence: the same capture times as the clocks that never stopped,
+    and no counter reset. Fed as it was logged, the clock would see every recording start as a reset."""
+    before, after = _split(session)
+    live = _processor(session)
+    feed(live, before)
+    live.flush()
+    preroll = live.clock_preroll()
+    live_times = _times(feed(live, after) + live.flush())
+    renumbered = preroll.with_counters_restarted()
+    for unit in (0, 1):
+        m = renumbered.stream == unit
+        assert renumbered.value[m].max() == -1
+        assert np.array_equal(np.diff(renumbered.value[m]), np.diff(preroll.value[m]))  # only shifted
+    cam = renumbered.stream == CAMERA_STREAM
+    assert np.array_equal(renumbered.value[cam], preroll.value[cam])  # device times are not counters
+    warmed = _processor(session)
+    warmed.warm_clocks(renumbered)
+    assert _times(feed(warmed, _restart_counters(after)) + warmed.flush()) == live_times
+    assert all(c.resets == 0 for c in warmed.clock.clocks.values())
+    stale = _processor(session)
+    stale.warm_clocks(preroll)
+    feed(stale, _restart_counters(after))
+    assert all(c.resets == 1 for c in stale.clock.clocks.values())

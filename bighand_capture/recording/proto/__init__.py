@@ -256,10 +256,11 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
                 "true when joints are present (sync accepted and IK ran)",
             ),
             (
-                "timing_locked",
+                "timing_unlocked",
                 "bool",
                 False,
-                "every clock model (camera, tracker units) was locked when the frame was decided",
+                "a clock model (camera or a tracker unit) was not yet locked when the frame was decided; "
+                "false in files written before this field (which did not check)",
             ),
         ],
     ),
