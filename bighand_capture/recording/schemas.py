@@ -29,6 +29,7 @@ FORMAT_VERSION = "1"
 # topic -> message class
 TOPIC_TRACKER_RAW = "/tracker/unit{unit}/raw"  # TrackerRawBatch, one channel per unit
 TOPIC_TRACKER_COMMANDS = "/tracker/unit{unit}/commands"  # TrackerCommand
+TOPIC_TRACKER_PORT_FLAGS = "/tracker/unit{unit}/port_flags"  # TrackerPortFlags, when the driver's flags change
 TOPIC_TRACKER_SAMPLES = "/tracker/samples"  # TrackerSampleBatch
 TOPIC_DEPTH = (
     "/camera/depth"  # foxglove.RawImage, full rate, as delivered (codec 'raw')
@@ -73,11 +74,11 @@ MESSAGE_CLASSES: dict[str, Any] = {
 def message_class_for(topic: str) -> Any:
     """The protobuf class of a topic (per-unit tracker topics included)."""
     if topic.startswith("/tracker/unit"):
-        return (
-            proto.TrackerCommand
-            if topic.endswith("/commands")
-            else proto.TrackerRawBatch
-        )
+        if topic.endswith("/commands"):
+            return proto.TrackerCommand
+        if topic.endswith("/port_flags"):
+            return proto.TrackerPortFlags
+        return proto.TrackerRawBatch
     try:
         return MESSAGE_CLASSES[topic]
     except KeyError:

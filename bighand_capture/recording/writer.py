@@ -499,6 +499,16 @@ class RecordingWriter:
         """One command written to a tracker unit."""
         return self._put("command", (unit, bytes(data), int(sent_ns), text))
 
+    def put_tracker_port_flags(
+        self, unit: int, before_read_ns: int, port_flags: Sequence[tuple[int, int]]
+    ) -> bool:
+        """The health flags put on a tracker unit's records from its read arriving at ``before_read_ns``
+        on: ``(port, SensorFlags bits)`` of every port of the unit (put before that read)."""
+        return self._put(
+            "port_flags",
+            (int(unit), int(before_read_ns), tuple((int(p), int(f)) for p, f in port_flags)),
+        )
+
     def put_tracker_records(
         self, records: Sequence[TrackerRecord], capture_ns: Sequence[int] | None = None
     ) -> bool:
@@ -904,6 +914,20 @@ class RecordingWriter:
         self._add(
             S.TOPIC_TRACKER_COMMANDS.format(unit=unit),
             self._epoch(sent_ns),
+            msg.SerializeToString(),
+        )
+
+    def _on_port_flags(
+        self, unit: int, before_read_ns: int, port_flags: tuple[tuple[int, int], ...]
+    ) -> None:
+        self._maybe_rotate(before_read_ns)  # in the file of the read it precedes
+        self._last_capture_ns = before_read_ns
+        msg = proto.TrackerPortFlags(unit=unit, before_read_ns=before_read_ns)
+        msg.port.extend(p for p, _ in port_flags)
+        msg.flags.extend(f for _, f in port_flags)
+        self._add(
+            S.TOPIC_TRACKER_PORT_FLAGS.format(unit=unit),
+            self._epoch(before_read_ns),
             msg.SerializeToString(),
         )
 

@@ -4,9 +4,10 @@ camera through ``drivers.depth`` (V4L2 for the SR300, librealsense for D400), be
 
 The tracker driver runs its own reader thread per unit (reconnects with backoff, health probes, gap
 flags); ``HardwareTrackerSource`` is the hand-off from it: one source for all units, whose chunks are the
-driver's batches split per unit and read. The raw bytes a recording needs come from the driver's
-``on_raw`` tap (every transport read and every command, with its host ns), forwarded to the open
-recording by ``raw_sink`` (set by the pipeline).
+driver's transport reads, one per chunk. The raw bytes a recording needs come from the driver's
+``on_raw`` tap (every transport read and every command, with its host ns): they travel in the chunks
+(``data``, ``sent``), with the health flags the driver's probes set (``HardwareTrackerChunk.port_flags``),
+and reach the open recording as every chunk does (the pipeline's tracker delivery, gated by epoch).
 
 Tested end to end against emulated units on pty serial lines (tests/e2e/test_hardware_path.py) and on the
 emulated USB bus with the V4L2 reader on the fake uvcvideo layer (tests/e2e/test_hardware_usb_v4l2.py);
@@ -18,6 +19,7 @@ from __future__ import annotations
 import collections
 import logging
 import threading
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from bighand_capture.service.config import Config
@@ -37,6 +39,17 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+
+@dataclass(slots=True)
+class HardwareTrackerChunk(TrackerChunk):
+    """A chunk of ``HardwareTrackerSource``: one transport read plus the health flags set on its unit's
+    decoder right before the read was decoded -- every port of the unit, in the decoder's order -- or
+    None when they did not change. The recorder writes them (/tracker/unitN/port_flags) before the read,
+    and replay sets them on its decoder before feeding that read."""
+
+    port_flags: dict[int, SensorFlags] | None = None
+
+
 class HardwareTrackerSource(TrackerSource):
     """All configured trakSTAR units, read by the tracker driver's own threads.
 
@@ -52,8 +65,12 @@ class HardwareTrackerSource(TrackerSource):
     which the raw bytes alone cannot reproduce). The driver still does the unit control (configure,
     reconnect with backoff, health probes, fatal errors), and the health flags its probes found
     (``Tracker.port_flags``) are put on the records decoded here: a sensor the unit reports unhealthy
-    leaves flagged live. Replay cannot see those probes, so a session in which the driver flagged a
-    sensor replays with only the decoder's own flags (the zero-pose NOT_ATTACHED heuristic).
+    leaves flagged. Replay cannot see those probes, so every change of a decoder's flags travels with the
+    read it was made before (``HardwareTrackerChunk.port_flags``: the full set of the unit's ports) and is
+    recorded on /tracker/unitN/port_flags; replay sets it on its decoder before feeding that read, so a
+    session in which the driver flagged a sensor replays bit for bit too. ``rebase()`` clears the
+    decoders' flags as well (a fresh replay decoder has none): the flags in force are recorded again
+    with each unit's first read of the new epoch.
     """
 
     def __init__(self, config: Config, fmt: RecordFormat, *, usb_backend: Any = None,
@@ -78,7 +95,8 @@ class HardwareTrackerSource(TrackerSource):
         self._carry: dict[int, bytes] = {}  # bytes to put in front of the next chunk of the unit
         self._before: tuple[int, bytes] | None = None  # (unit, bytes held back before the last chunk)
         self._next_unit = 0
-        self._health: dict[int, dict[int, SensorFlags]] = {}  # per unit: driver flags applied to the decoder
+        # per unit: the driver flags applied to the decoder (every port; none kept: all NONE, as a fresh decoder)
+        self._health: dict[int, dict[int, SensorFlags]] = {}
         self.max_pending_reads = 100_000  # per unit, ~70 s of USB reads at 1440/s; beyond: dropped, counted
         self.reads_dropped = 0
         self._make_decoders()
@@ -124,9 +142,10 @@ class HardwareTrackerSource(TrackerSource):
         except Exception as exc:  # configuration refused by the unit, etc.: say which device
             raise DeviceError(f"tracker: {exc}") from exc
 
-    def _decode(self, unit: int, host_ns: int, data: bytes, sent: list[tuple[int, bytes]]) -> TrackerChunk:
+    def _decode(self, unit: int, host_ns: int, data: bytes,
+                sent: list[tuple[int, bytes]]) -> HardwareTrackerChunk:
         dec = self._decoders[unit]
-        self._apply_health(unit, dec)
+        changed = self._apply_health(unit, dec)
         before = self._tails[unit]
         held = dec.pending_bytes  # held back before this chunk: a suffix of what it was fed
         self._before = (unit, before[-held:] if held else b"")
@@ -136,19 +155,24 @@ class HardwareTrackerSource(TrackerSource):
             self._carry[unit] = b""
         records = dec.feed(data, host_ns)
         self._tails[unit] = (before + data)[-2 * dec.record_size:]
-        return TrackerChunk(unit, host_ns, data, records, sent)
+        return HardwareTrackerChunk(unit, host_ns, data, records, sent, port_flags=changed)
 
-    def _apply_health(self, unit: int, dec: RecordDecoder) -> None:
-        """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on."""
+    def _apply_health(self, unit: int, dec: RecordDecoder) -> dict[int, SensorFlags] | None:
+        """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on.
+
+        Returns the flags of every port of the unit when they changed (the recording needs the change to
+        replay the same records), else None."""
         port_flags = getattr(self._tracker, "port_flags", None)
         if port_flags is None:
-            return
-        flags = port_flags(unit)
-        if flags == self._health.get(unit, {}):
-            return
-        for port in dec.ports:
-            dec.set_port_flags(port, flags.get(port, SensorFlags.NONE))
+            return None
+        driver = port_flags(unit)
+        flags = {p: SensorFlags(driver.get(p, SensorFlags.NONE)) for p in dec.ports}
+        if flags == self._health.get(unit, dict.fromkeys(dec.ports, SensorFlags.NONE)):
+            return None
+        for port, f in flags.items():
+            dec.set_port_flags(port, f)
         self._health[unit] = flags
+        return dict(flags)
 
     def _next_tapped(self) -> TrackerChunk | None:
         """The oldest tapped read not yet returned (units taken in turn), decoded; None when none."""
@@ -179,19 +203,25 @@ class HardwareTrackerSource(TrackerSource):
         return self._next_tapped()
 
     def rebase(self) -> None:
-        """A recording starts or stops: restart the decoders (counter 0) without losing a byte.
+        """A recording starts or stops: restart the decoders (counter 0, no health flags) without losing a
+        byte.
 
         The bytes a decoder held back (the start of a record whose end has not arrived) go in front of the
         unit's next chunk, so that chunk -- the first of the new epoch, recorded verbatim -- decodes to the
-        same records in a fresh decoder live and in replay.
+        same records in a fresh decoder live and in replay. The driver's health flags are set again before
+        that chunk is decoded, and the chunk carries them (``port_flags``) when any port is flagged, so the
+        new recording holds the flags it starts with.
         """
         for u, dec in self._decoders.items():
             held = dec.pending_bytes
             self._carry[u] = (self._tails[u][-held:] if held else b"") + self._carry[u]
             dec.reset()
+            for port in dec.ports:
+                dec.set_port_flags(port, SensorFlags.NONE)
+            self._health.pop(u, None)
             self._tails[u] = b""
 
-    def redecode(self, chunk: TrackerChunk) -> TrackerChunk:
+    def redecode(self, chunk: TrackerChunk) -> HardwareTrackerChunk:
         """``chunk`` was decoded just before an epoch change: decode it afresh as the epoch's first read,
         with the bytes the decoder held back before it in front (as ``rebase`` does); every other unit is
         rebased as well."""

@@ -89,7 +89,6 @@ class Recorder(Protocol):
     """One open recording (a session): non-blocking puts, its own writer thread."""
 
     def put_tracker_raw(self, chunk: TrackerChunk) -> bool: ...
-    def put_raw(self, unit: int, direction: str, host_ns: int, data: bytes) -> bool: ...
     def put_depth(self, frame: DepthFrame) -> bool: ...
     def put_results(self, results: list[Any]) -> bool: ...
     def put_status(self, status: dict[str, Any]) -> bool: ...
@@ -306,9 +305,6 @@ class Pipeline:
         # merge index: tracker units 0..n-1 (a hardware source may carry several units), camera n
         self.n_trackers = n_units if n_units is not None else len(trackers)
         self.merger = ArrivalMerger(self.n_trackers + 1)  # sync-thread only
-        for src in trackers:
-            if hasattr(src, "raw_sink"):
-                src.raw_sink = self._raw_from_tap  # type: ignore[attr-defined]
         self._events: list[tuple[str, str]] = []
         self._event_cb = on_event
         # Epochs: each record start and stop begins a new one. Items are tagged with the epoch they were read
@@ -357,12 +353,6 @@ class Pipeline:
             self._event_cb(level, text)
 
     # -- delivery (device threads; never block) -----------------------------------------------------------
-
-    def _raw_from_tap(self, unit: int, direction: str, host_ns: int, data: bytes) -> None:
-        """Raw bytes seen by a driver's transport tap (hardware trackers): straight to the recording."""
-        rec = self.recorder
-        if rec is not None:
-            rec.put_raw(unit, direction, host_ns, data)
 
     def _current_epoch(self) -> int:
         return self.epoch

@@ -91,18 +91,23 @@ class SessionRecorder:
         return ok
 
     def put_tracker_raw(self, chunk: TrackerChunk) -> bool:
-        """The raw read behind a chunk (mock devices; hardware sources deliver raw bytes by ``put_raw``)."""
+        """The raw read behind a chunk: the commands written before it, the driver's health flags set on
+        the decoder before it was decoded (``port_flags`` of a hardware chunk, when they changed), its
+        bytes. Recorded with the chunk, so exactly the chunks of the recording's epoch bring theirs."""
         for sent_ns, data in chunk.sent:
             self.writer.put_tracker_command(chunk.unit, data, sent_ns)
+        ok = True
+        flags = getattr(chunk, "port_flags", None)
+        if flags is not None:  # refused: counted like a lost read (the replay of the unit would differ)
+            ok = self.put_tracker_port_flags(chunk.unit, chunk.host_ns, flags)
         if not chunk.data:
-            return True
-        return self._count(self.writer.put_tracker_raw(chunk.unit, chunk.data, chunk.host_ns, "usb"))
+            return ok
+        return self._count(self.writer.put_tracker_raw(chunk.unit, chunk.data, chunk.host_ns, "usb")) and ok
 
-    def put_raw(self, unit: int, direction: str, host_ns: int, data: bytes) -> bool:
-        """One transport read ("in") or command ("out") from a driver's raw tap."""
-        if direction == "out":
-            return self._count(self.writer.put_tracker_command(unit, data, host_ns))
-        return self._count(self.writer.put_tracker_raw(unit, data, host_ns, "usb"))
+    def put_tracker_port_flags(self, unit: int, before_read_ns: int, port_flags: dict[int, int]) -> bool:
+        """The health flags (per port, all ports of ``unit``) its records carry from the read arriving at
+        ``before_read_ns`` on (/tracker/unitN/port_flags): what replay needs to decode them the same."""
+        return self._count(self.writer.put_tracker_port_flags(unit, before_read_ns, list(port_flags.items())))
 
     def put_depth(self, frame: DepthFrame) -> bool:
         return self._count(self.writer.put_depth(frame))

@@ -41,7 +41,7 @@ from bighand_capture.service.merge import ArrivalMerger
 from bighand_capture.service.processing import FrameProcessor, FrameResult, SampleBatch
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.decoder import RecordDecoder
-from drivers.trakstar.types import RecordFormat
+from drivers.trakstar.types import RecordFormat, SensorFlags
 
 log = logging.getLogger(__name__)
 
@@ -77,16 +77,20 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                 preroll_wait_ns: int = PREROLL_WAIT_NS) -> Any:
     """Raw reads, commands, depth metadata (no image decoding) and passthrough messages, by arrival time.
 
-    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta), ("preroll", ClockPreroll message)
+    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta), ("port_flags", TrackerPortFlags
+    message) -- sorted before the read of its unit arriving at its ``before_read_ns``, whatever the order of
+    the messages in the file --, ("preroll", ClockPreroll message)
     at once when the file has one (it precedes the reads and frames it must be applied before: they
     wait in the heap), and ("copy", topic, log_time, data)
     for every message the output keeps verbatim (raw batches, commands, depth, calibration, transforms,
-    logs, markers, status, the pre-roll); messages are written batched, so a heap
+    logs, markers, status, the pre-roll, the port flags); messages are written batched, so a heap
     reorders them within ``reorder_window_ns`` (as ``RecordingReader.iter_raw`` does), and within
     ``preroll_wait_ns`` of the first arrival until the pre-roll has come (see PREROLL_WAIT_NS). This is the
     only pass over the messages: ``reader.integrity`` is filled here (``reader.problems()`` after it).
     """
-    heap: list[tuple[int, int, tuple[Any, ...]]] = []
+    # (arrival ns, 0 for a flag change / 1 for the rest, file order, event): a flag change comes before the
+    # read it was recorded for (same arrival ns), which its message precedes in the file anyway
+    heap: list[tuple[int, int, int, tuple[Any, ...]]] = []
     seq = 0
     first_arrival: int | None = None
     waiting = True  # for the pre-roll: until it comes, or preroll_wait_ns of arrivals have gone by
@@ -115,12 +119,21 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                     raise ReplayError(f"{path}: a {topic} batch is inconsistent (reads {len(msg.arrival_ns)}, "
                                       f"lengths {len(msg.read_length)}, {len(data)} bytes)")
                 for arrival, n in zip(msg.arrival_ns, msg.read_length, strict=True):
-                    heapq.heappush(heap, (arrival, seq, ("read", msg.unit, arrival, data[off: off + n], msg.transport)))
+                    heapq.heappush(heap, (arrival, 1, seq, ("read", msg.unit, arrival, data[off: off + n],
+                                                            msg.transport)))
                     seq += 1
                     off += n
                     latest = arrival
             elif topic.startswith("/tracker/unit") and topic.endswith("/commands"):
                 yield ("copy", topic, rec.log_time, rec.data)
+            elif topic.startswith("/tracker/unit") and topic.endswith("/port_flags"):
+                yield ("copy", topic, rec.log_time, rec.data)
+                flags = proto.TrackerPortFlags.FromString(rec.data)
+                if len(flags.port) != len(flags.flags):
+                    raise ReplayError(f"{path}: a {topic} message is inconsistent (ports {len(flags.port)}, "
+                                      f"flags {len(flags.flags)})")
+                heapq.heappush(heap, (flags.before_read_ns, 0, seq, ("port_flags", flags)))
+                seq += 1
             elif topic == S.TOPIC_CLOCK_PREROLL:
                 yield ("copy", topic, rec.log_time, rec.data)
                 yield ("preroll", proto.ClockPreroll.FromString(rec.data))
@@ -129,7 +142,7 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                 yield ("copy", topic, rec.log_time, rec.data)
                 if topic == S.TOPIC_DEPTH_META:
                     meta = proto.DepthFrameMeta.FromString(rec.data)
-                    heapq.heappush(heap, (meta.host_ns, seq, ("depth", meta)))
+                    heapq.heappush(heap, (meta.host_ns, 1, seq, ("depth", meta)))
                     seq += 1
                     latest = meta.host_ns
             if latest is not None:
@@ -139,9 +152,9 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                     waiting = False
                 window = preroll_wait_ns if waiting else reorder_window_ns
                 while heap and heap[0][0] < latest - window:
-                    yield heapq.heappop(heap)[2]
+                    yield heapq.heappop(heap)[3]
     while heap:
-        yield heapq.heappop(heap)[2]
+        yield heapq.heappop(heap)[3]
 
 
 def _frame_from_meta(meta: Any) -> DepthFrame:
@@ -285,6 +298,17 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                 except ValueError as exc:
                     raise ReplayError(f"{inp}: {S.TOPIC_CLOCK_PREROLL}: {exc}") from None
                 prerolls += 1
+                continue
+            if kind == "port_flags":
+                # the driver's health flags from this read of the unit on, as live (HardwareTrackerSource)
+                msg = ev[1]
+                if msg.unit not in decoders:
+                    raise ReplayError(f"port flags of unit {msg.unit} but the config has {n_units} unit(s)")
+                try:
+                    for port, flags in zip(msg.port, msg.flags, strict=True):
+                        decoders[msg.unit].set_port_flags(port, SensorFlags(flags))
+                except ValueError as exc:
+                    raise ReplayError(f"{inp}: unit {msg.unit} port flags: {exc}") from None
                 continue
             if kind == "read":
                 _, unit, t, data, _transport = ev

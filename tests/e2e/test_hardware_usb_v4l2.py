@@ -33,7 +33,7 @@ from drivers.trakstar.emulator.usb_backend import (
     EmulatedUsbDevice,
     RealClock,
 )
-from drivers.trakstar.types import RecordFormat
+from drivers.trakstar.types import RecordFormat, SensorFlags
 from tests.e2e.conftest import wait_for
 
 RATE_HZ = 80  # measurement rate: 240 reports/s per sensor (keeps two Python-emulated units cheap)
@@ -200,23 +200,25 @@ def test_rebase_carries_a_cut_record_into_the_new_epoch(make_config, tmp_path: P
     assert first.records[0].counter == 0  # counting restarts with the recording, as replay's does
 
 
+class _ProbedTracker:
+    """Stands in for the tracker driver in the health-flag tests: the one call the source makes while
+    decoding is ``Tracker.port_flags``; unit 0 reports ``flags``, unit 1 nothing."""
+
+    def __init__(self) -> None:
+        self.flags: dict[int, SensorFlags] = {}
+
+    def port_flags(self, unit: int) -> dict[int, SensorFlags]:
+        return dict(self.flags) if unit == 0 else {}
+
+
 def test_health_flags_of_the_driver_reach_the_records(make_config, tmp_path: Path) -> None:
     """A sensor the unit reports unhealthy (the driver's health probe) leaves flagged from the next read on."""
-    from drivers.trakstar.types import SensorFlags
-
-    class ProbedTracker:  # the one driver call this uses: Tracker.port_flags
-        def __init__(self) -> None:
-            self.flags: dict[int, SensorFlags] = {}
-
-        def port_flags(self, unit: int) -> dict[int, SensorFlags]:
-            return dict(self.flags) if unit == 0 else {}
-
     config = load_config(hardware_config(make_config, tmp_path))
     src = HardwareTrackerSource(config, RecordFormat.POSITION_QUATERNION)
     ports = (0, 1, 2, 3)
     data = _stream(4, ports)
     half = len(data) // 2
-    probed = src._tracker = ProbedTracker()
+    probed = src._tracker = _ProbedTracker()
     src._tap(0, "in", 1_000, data[:half])
     ok = src._next_tapped()
     assert ok is not None and ok.records and not any(r.flags & SensorFlags.SATURATED for r in ok.records)
@@ -225,3 +227,145 @@ def test_health_flags_of_the_driver_reach_the_records(make_config, tmp_path: Pat
     flagged = src._next_tapped()
     assert flagged is not None and flagged.records
     assert {r.port for r in flagged.records if r.flags & SensorFlags.SATURATED} == {1}
+
+
+# -- the driver's health flags in the recording: replayed at the very read they were set before ------------
+
+
+def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_read: int,
+                                    flags: dict[int, Any], seconds: float = 3.0) -> Path:
+    """The sync thread's work without its threads: the demo session's raw reads are tapped into a
+    ``HardwareTrackerSource`` (the driver stand-in flags unit 0's ports from its ``flag_from_read``-th read
+    on), decoded there, merged with the depth frames by arrival, annotated, and recorded by the service's
+    own recorder (attachments included: ``replay_recording`` needs nothing else). Returns the file."""
+    from bighand_capture.calibration.file import load_calibration
+    from bighand_capture.hand.shape import load_hand_shape
+    from bighand_capture.recording.reader import DepthEvent, TrackerRead
+    from bighand_capture.service.devices import TrackerChunk
+    from bighand_capture.service.merge import ArrivalMerger
+    from bighand_capture.service.sessions import SessionInfo
+    from tests.e2e.conftest import DEMO
+
+    config = load_config(config_path)
+    built = build_service(config, load_hand_shape(config.hand.shape), load_calibration(config.hand.calibration),
+                          control=False)  # mock devices, never started: only its processor and recorder are used
+    src = HardwareTrackerSource(config, RecordFormat[config.tracker.record_format])
+    probed = src._tracker = _ProbedTracker()
+    processor = built.processor
+    merger = ArrivalMerger(len(config.tracker.units) + 1)
+    rec = built.pipeline.recorder_factory(SessionInfo("s01", "flags", "test", out_dir, 0, time.time()))
+
+    def process(items: list[Any]) -> None:
+        for it in items:
+            res = processor.add_tracker(it) if isinstance(it, TrackerChunk) else processor.add_depth(it)
+            assert rec.put_results(res)
+
+    first_ns: int | None = None
+    unit0_reads = 0
+    for ev in RecordingReader(DEMO / "session.mcap").iter_raw():
+        t = ev.arrival_ns if isinstance(ev, TrackerRead) else ev.frame.host_ns if isinstance(ev, DepthEvent) else None
+        if t is None:
+            continue
+        first_ns = t if first_ns is None else first_ns
+        if t - first_ns > seconds * 1e9:
+            break
+        if isinstance(ev, TrackerRead):
+            if ev.unit == 0:
+                if unit0_reads == flag_from_read:
+                    probed.flags = dict(flags)  # the driver's health probe found the sensor unhealthy
+                unit0_reads += 1
+            src._tap(ev.unit, "in", ev.arrival_ns, ev.data)
+            chunk = src._next_tapped()
+            assert chunk is not None
+            assert rec.put_tracker_raw(chunk)
+            process(merger.push(chunk.unit, chunk.host_ns, chunk))
+        else:
+            assert rec.put_depth(ev.frame)
+            process(merger.push(len(config.tracker.units), ev.frame.host_ns, ev.frame))
+    process(merger.flush())
+    process(processor.flush())
+    summary = rec.close("test end")
+    assert rec.puts_refused == 0 and not summary["dropped"]
+    return Path(summary["files"][0])
+
+
+def _samples(path: Path) -> list[tuple[int, int, int, int]]:
+    """(unit, port, counter, flags) of every recorded tracker sample, in file order."""
+    out = []
+    for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/samples"]):
+        out.extend(zip(m.unit, m.port, m.counter, m.flags, strict=True))
+    return out
+
+
+def test_a_sensor_the_driver_flags_mid_recording_replays_bit_for_bit(make_config, tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """The driver's health probe flags a sensor mid-recording: the change is recorded with the read it was
+    set before (/tracker/unit0/port_flags), replay sets it on its decoder before that read, and the
+    annotations come out bit for bit. Without those messages the same replay differs."""
+    from bighand_capture.recording import proto
+    from bighand_capture.service import replay as replay_module
+    config_path = make_config(writer_messages=1 << 20)  # the loop outruns the writer: nothing may be refused
+    flag_from = 600  # of unit 0's reads: past the clocks' warm-up, so frames pair before and after
+    path = _record_through_hardware_source(config_path, tmp_path / "rec", flag_from, {1: SensorFlags.SATURATED})
+    recorded = annotations(path)
+    assert recorded
+
+    # the change is in the file, once, at the read it was applied before, with every port of the unit
+    changes = [m for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/unit0/port_flags"])]
+    assert len(changes) == 1
+    raw0 = [a for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/unit0/raw"]) for a in m.arrival_ns]
+    assert changes[0].before_read_ns == raw0[flag_from]
+    assert list(changes[0].port) == [0, 1, 2, 3]
+    assert list(changes[0].flags) == [0, int(SensorFlags.SATURATED), 0, 0]
+    assert isinstance(changes[0], proto.TrackerPortFlags)
+
+    samples = _samples(path)
+    flagged = [s for s in samples if s[3] & SensorFlags.SATURATED]
+    assert flagged and {(u, p) for u, p, _, _ in flagged} == {(0, 1)}
+    # the recording's annotations show it: frames after the change are rejected as unhealthy
+    reasons = [proto.HandAnnotation.FromString(b).sync_reason for _, b in recorded]
+    assert "sensor_unhealthy" in reasons and reasons[0] != "sensor_unhealthy"
+
+    out = tmp_path / "replayed.mcap"
+    replay_recording(path, out)
+    assert annotations(out) == recorded
+    assert _samples(out) == samples  # flags on exactly the records (reads) they were on live
+    # the replay's output keeps the change: it is replayable in its turn
+    assert [m.SerializeToString() for _, _, m, _ in RecordingReader(out).iter_messages(["/tracker/unit0/port_flags"])] \
+        == [changes[0].SerializeToString()]
+
+    # the same replay blind to the change (what replay did before it was recorded) does not reproduce it
+    original = replay_module._iter_input
+
+    def without_port_flags(*args: Any, **kwargs: Any) -> Any:
+        for ev in original(*args, **kwargs):
+            if ev[0] != "port_flags" and not (ev[0] == "copy" and ev[1].endswith("/port_flags")):
+                yield ev
+
+    monkeypatch.setattr(replay_module, "_iter_input", without_port_flags)
+    blind = tmp_path / "blind.mcap"
+    replay_recording(path, blind)
+    assert not any(s[3] & SensorFlags.SATURATED for s in _samples(blind))
+    assert annotations(blind) != recorded
+
+
+def test_a_recording_that_starts_flagged_gets_the_flags_with_its_first_read(make_config, tmp_path: Path) -> None:
+    """A flag change travels with the read it was applied before, once; a rebase (record start) clears the
+    decoder's flags as a fresh replay decoder has none, so the first read of the new epoch carries them."""
+    config = load_config(hardware_config(make_config, tmp_path))
+    src = HardwareTrackerSource(config, RecordFormat.POSITION_QUATERNION)
+    probed = src._tracker = _ProbedTracker()
+    data = _stream(4, (0, 1, 2, 3))
+    q = len(data) // 4
+    none, sat = SensorFlags.NONE, SensorFlags.SATURATED
+    chunks = []
+    for k in range(4):
+        if k == 1:
+            probed.flags = {2: sat}
+        if k == 3:
+            src.rebase()
+        src._tap(0, "in", 1_000 * (k + 1), data[k * q: (k + 1) * q])
+        chunks.append(src._next_tapped())
+    assert [c.port_flags for c in chunks] == [None, {0: none, 1: none, 2: sat, 3: none}, None,
+                                              {0: none, 1: none, 2: sat, 3: none}]
+    assert all(r.flags & sat for c in chunks[1:] for r in c.records if r.port == 2)

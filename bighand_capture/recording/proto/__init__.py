@@ -300,6 +300,21 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
             ("camera_domain", "string", False, "timestamp domain of the camera observations ('' if none)"),
         ],
     ),
+    "TrackerPortFlags": (
+        "The health flags the driver put on one trakSTAR unit's records from one transport read on "
+        "(its health probes); replay applies them to its decoder before decoding that read.",
+        [
+            ("unit", "uint32", False, "unit index in the configuration (0-based)"),
+            (
+                "before_read_ns",
+                "int64",
+                False,
+                "arrival_ns of the unit's read (on /tracker/unitN/raw) the flags apply from",
+            ),
+            ("port", "uint32", True, "every port of the unit (0-based), in the decoder's order"),
+            ("flags", "uint32", True, "per port: SensorFlags bits put on its records (0: healthy)"),
+        ],
+    ),
 }
 
 
@@ -358,6 +373,7 @@ HandAnnotation = _cls("HandAnnotation")
 Status = _cls("Status")
 SessionMarker = _cls("SessionMarker")
 ClockPreroll = _cls("ClockPreroll")
+TrackerPortFlags = _cls("TrackerPortFlags")
 
 __all__ = [
     "ClockPreroll",
@@ -367,6 +383,7 @@ __all__ = [
     "SessionMarker",
     "Status",
     "TrackerCommand",
+    "TrackerPortFlags",
     "TrackerRawBatch",
     "TrackerSampleBatch",
     "build_file_descriptor",
