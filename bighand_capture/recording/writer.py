@@ -46,7 +46,6 @@ from mcap.writer import Writer as McapWriter
 from bighand_capture.recording import proto
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
-from bighand_capture.timing.preroll import ClockPreroll
 from bighand_capture.recording.codecs import (
     CODECS,
     DEFAULT_CODEC,
@@ -54,6 +53,7 @@ from bighand_capture.recording.codecs import (
     preview_mm,
 )
 from bighand_capture.recording.codecs import warm_up as warm_up_codecs
+from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame
 from drivers.trakstar.types import TrackerRecord
 

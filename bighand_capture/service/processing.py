@@ -249,8 +249,6 @@ class FrameProcessor:
             log.add(stream, value, host)
         self.preroll_observations += len(preroll)
         self.preroll_span_ns = max(self.preroll_span_ns, preroll.span_ns)
-        if log.camera_domain == "" and preroll.camera_domain:
-            log.camera_domain = preroll.camera_domain
 
     def _camera_clock_for(self, domain: TimestampDomain) -> CameraClock:
         """The camera clock for ``domain`` (a new one when the camera's timestamps changed domain)."""
@@ -426,18 +424,17 @@ class FrameProcessor:
 
     # -- per frame ----------------------------------------------------------------------------------------
 
-    def _timing_locked(self) -> bool:
+    def _clocks_locked(self) -> bool:
         """Every clock model locked now (the camera's counts once it has seen a frame)."""
         cam = self.camera_clock
-        locked = self.clock.locked and (cam is None or cam.locked)
-        if not locked:
-            self.timing_unlocked_frames += 1
-        return locked
+        return self.clock.locked and (cam is None or cam.locked)
 
     def _result(self, r: SyncResult, ikf: Any, uv: np.ndarray | None) -> FrameResult:
         frame = self._pending.pop(r.frame_id)
         gaps = np.asarray(r.gaps_ns, dtype=np.int64)
-        timing_locked = self._timing_locked()
+        timing_locked = self._clocks_locked()
+        if not timing_locked:
+            self.timing_unlocked_frames += 1
         if r.status is not SyncStatus.PAIRED:
             reason = REJECT_REASONS[r.status]
             self.rejected[reason] += 1
