@@ -107,7 +107,9 @@ class CameraConfig:
     fps: int = 60
     latency_us: float = 0.0
     # a camera clock fitted from device timestamps (not V4L2 monotonic buffer times) reports locked, and
-    # annotations say timing_locked, only after this much device time (bighand_capture.timing.camera_clock)
+    # annotations say timing_locked, only after this much device time (bighand_capture.timing.camera_clock).
+    # At most 60 s: the clock pre-roll spans the warm-up + 5 s and is fed at every record start and stop
+    # (~20 ms of CPU per second of pre-roll, bench/clock_preroll.py), within the watchdog's 5 s stall limit
     clock_warmup_s: float = 25.0
 
 
@@ -396,7 +398,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         height=int(cm.number("height", 480, minimum=16, maximum=8192, integer=True)),
         fps=int(cm.number("fps", 60, minimum=1, maximum=1000, integer=True)),
         latency_us=cm.number("latency_us", 0.0, minimum=-1e6, maximum=1e6),
-        clock_warmup_s=cm.number("clock_warmup_s", 25.0, minimum=0.0, maximum=600.0),
+        clock_warmup_s=cm.number("clock_warmup_s", 25.0, minimum=0.0, maximum=60.0),
     )
     if mode == "real":
         if camera.backend == "v4l2" and not camera.path:

@@ -239,3 +239,18 @@ def test_restarted_counters_continue_the_renumbered_preroll(session) -> None:
     stale.warm_clocks(preroll)
     feed(stale, _restart_counters(after))
     assert all(c.resets == 1 for c in stale.clock.clocks.values())
+
+
+def test_a_warmup_beyond_60_s_is_refused_naming_the_key() -> None:
+    """The pre-roll (warm-up + 5 s) is fed at every record start and stop: a warm-up of minutes would
+    stall the sync thread past the watchdog's limit, so the config refuses it and says which key."""
+    import tomllib
+    from pathlib import Path
+
+    from bighand_capture.service.config import ConfigError, parse_config
+
+    example = Path(__file__).resolve().parents[2] / "systemd" / "bighand-capture.toml"
+    data = tomllib.loads(example.read_text())
+    data["camera"]["clock_warmup_s"] = 61.0
+    with pytest.raises(ConfigError, match="clock_warmup_s"):
+        parse_config(data)
