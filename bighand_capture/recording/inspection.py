@@ -130,8 +130,9 @@ def format_report(r: dict[str, Any]) -> str:
         )
     lines.append(f"duration: {r['duration_s']:.3f} s")
     lines.append("channels:")
+    width = max((len(t) for t in r["channels"]), default=0)
     for topic, n in r["channels"].items():
-        lines.append(f"  {topic:<28} {n:>9}")
+        lines.append(f"  {topic:<{width}} {n:>9}")
     d = r["depth"]
     fps = f"{d['fps']:.2f}" if d["fps"] else "-"
     lines.append(
