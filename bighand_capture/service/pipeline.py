@@ -120,9 +120,14 @@ class DeviceStats:
 
 
 class DeviceThread:
-    """Reads one device in a loop and hands each item on without blocking; reconnects after an unplug."""
+    """Reads one device in a loop and hands each item on without blocking; reconnects after an unplug.
 
-    def __init__(self, source: TrackerSource | DepthSource, deliver: Callable[[Any], None], *,
+    ``deliver(thread, item)`` tags the item with the epoch it belongs to (see :meth:`adopt_epoch`): the
+    pipeline does that under the lock that also starts and stops recordings, so no item read before a
+    recording's start can be queued after one read after it.
+    """
+
+    def __init__(self, source: TrackerSource | DepthSource, deliver: Callable[[DeviceThread, Any], None], *,
                  clock_ns: ClockNs = time.monotonic_ns, reconnect_delay_s: float = 0.5,
                  on_event: Callable[[str, str], None] | None = None,
                  epoch_fn: Callable[[], int] = lambda: 0) -> None:
@@ -195,14 +200,6 @@ class DeviceThread:
                     self.epoch = e
                 try:
                     item = self.source.read(0.2)
-                    e = self.epoch_fn()
-                    if item is not None and e != self.epoch:
-                        # the epoch changed while this thread waited in read(): the item belongs to the new
-                        # one, decoded afresh like the new epoch's first read
-                        redecode = getattr(self.source, "redecode", None)
-                        if redecode is not None:
-                            item = redecode(item)
-                        self.epoch = e
                 except DeviceDisconnected as exc:
                     self.stats.disconnects += 1
                     self.stats.state = "disconnected"
@@ -219,7 +216,7 @@ class DeviceThread:
                 if item is None:
                     continue
                 self._count(item)
-                self.deliver((self.epoch, item))
+                self.deliver(self, item)
         except Exception as exc:  # a reader bug: report loudly, the service's status turns red
             log.exception("%s reader failed", self.name)
             self.stats.state = "failed"
@@ -233,6 +230,16 @@ class DeviceThread:
             if self.stats.state == "streaming":
                 self.stats.state = "stopped"
             self.ended.set()
+
+    def adopt_epoch(self, epoch: int, item: Any) -> Any:
+        """``item`` was read in an earlier epoch than ``epoch`` (a recording started or stopped while this
+        thread waited in read()): it belongs to the new one, decoded afresh like its first read. Called by
+        the pipeline's delivery, under its gate."""
+        redecode = getattr(self.source, "redecode", None)
+        if redecode is not None:
+            item = redecode(item)
+        self.epoch = epoch
+        return item
 
     def _count(self, item: Any) -> None:
         st = self.stats
@@ -317,9 +324,9 @@ class Pipeline:
         self._sync_epoch = 0
         self.items_before_epoch = 0  # items read before the current recording's start, dropped by sync
         self.devices: list[DeviceThread] = [
-            DeviceThread(src, self._deliver_tracker_fn(i), clock_ns=clock_ns, on_event=self.event,
+            DeviceThread(src, self._deliver_tracker, clock_ns=clock_ns, on_event=self.event,
                          epoch_fn=self._current_epoch)
-            for i, src in enumerate(trackers)
+            for src in trackers
         ]
         self.camera_thread = DeviceThread(camera, self._deliver_depth, clock_ns=clock_ns, on_event=self.event,
                                           epoch_fn=self._current_epoch)
@@ -357,25 +364,32 @@ class Pipeline:
     def _current_epoch(self) -> int:
         return self.epoch
 
-    def _deliver_tracker_fn(self, index: int) -> Callable[[Any], None]:
-        def deliver(tagged: tuple[int, TrackerChunk]) -> None:
-            with self._gate:  # held for two non-blocking puts
-                rec = self.recorder
-                if rec is not None and tagged[0] == self.raw_epoch:
-                    rec.put_tracker_raw(tagged[1])
-                ok = self.sync_in.put(tagged)
-            if not ok:
-                self.devices[index].stats.overflow += 1
-        return deliver
-
-    def _deliver_depth(self, tagged: tuple[int, DepthFrame]) -> None:
+    def _deliver_tracker(self, thread: DeviceThread, chunk: TrackerChunk) -> None:
+        # under the gate (which start/stop_recording take to change the epoch): the epoch check, a rare
+        # re-decode and two non-blocking puts. So the items of an epoch all queue before any of the next,
+        # and the next recording's first tracker records follow the pre-roll's last ones without a gap
         with self._gate:
+            e = self.epoch
+            if e != thread.epoch:
+                chunk = thread.adopt_epoch(e, chunk)
             rec = self.recorder
-            if rec is not None and tagged[0] == self.raw_epoch:
-                rec.put_depth(tagged[1])
-            ok = self.sync_in.put(tagged)
+            if rec is not None and e == self.raw_epoch:
+                rec.put_tracker_raw(chunk)
+            ok = self.sync_in.put((e, chunk))
         if not ok:
-            self.camera_thread.stats.overflow += 1
+            thread.stats.overflow += 1
+
+    def _deliver_depth(self, thread: DeviceThread, frame: DepthFrame) -> None:
+        with self._gate:
+            e = self.epoch
+            if e != thread.epoch:
+                frame = thread.adopt_epoch(e, frame)
+            rec = self.recorder
+            if rec is not None and e == self.raw_epoch:
+                rec.put_depth(frame)
+            ok = self.sync_in.put((e, frame))
+        if not ok:
+            thread.stats.overflow += 1
 
     # -- sync + IK thread ------------------------------------------------------------------------------
 

@@ -1,0 +1,55 @@
+"""Epoch hand-over at a recording's start: an item read before it but handed on after another reader's
+first item of the recording is adopted into the recording (decoded afresh), never queued behind it as
+an earlier epoch's item (the sync thread would drop it and the next records' counters would no longer
+follow the clock pre-roll). Deterministic: the device threads' delivery is called directly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.service.pipeline import Pipeline
+from bighand_capture.service.sessions import SessionInfo
+
+
+class _Source:
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.redecoded: list[TrackerChunk] = []
+
+    def redecode(self, chunk: TrackerChunk) -> TrackerChunk:
+        self.redecoded.append(chunk)
+        return TrackerChunk(chunk.unit, chunk.host_ns, chunk.data, [], chunk.sent)
+
+
+class _Recorder:
+    def __init__(self) -> None:
+        self.raw: list[tuple[int, int]] = []
+
+    def put_tracker_raw(self, chunk: TrackerChunk) -> bool:
+        self.raw.append((chunk.unit, chunk.host_ns))
+        return True
+
+    def put_log(self, *args: Any) -> bool:
+        return True
+
+
+def test_an_item_read_before_the_start_but_delivered_after_joins_the_recording() -> None:
+    units = [_Source("tracker0"), _Source("tracker1")]
+    camera = _Source("camera")
+    rec = _Recorder()
+    pipe = Pipeline(units, camera, processor=None, recorder_factory=lambda session: rec)  # type: ignore[arg-type]
+    t0, t1 = pipe.devices[0], pipe.devices[1]
+    old = TrackerChunk(1, 1_000, b"\x01", [], [])
+    pipe._deliver_tracker(t1, TrackerChunk(1, 900, b"\x00", [], []))  # before the recording: epoch 0
+    # unit 1's thread has read `old` (epoch 0) when the recording starts; unit 0 delivers first
+    pipe.start_recording(SessionInfo("s01", "t", "schemed", Path("."), 0, 0.0))
+    t0.epoch = pipe.epoch  # unit 0's thread saw the new epoch before its read (it rebased its decoder)
+    pipe._deliver_tracker(t0, TrackerChunk(0, 1_100, b"\x02", [], []))
+    pipe._deliver_tracker(t1, old)
+    queued = pipe.sync_in.get_batch(10, 0.0)
+    assert [(e, c.unit, c.host_ns) for e, c in queued] == [(0, 1, 900), (1, 0, 1_100), (1, 1, 1_000)]
+    assert units[1].redecoded == [old] and units[0].redecoded == []  # decoded afresh as its epoch's first
+    assert t1.epoch == pipe.epoch == 1
+    assert rec.raw == [(0, 1_100), (1, 1_000)]  # both are the recording's: their bytes are in the file
