@@ -7,8 +7,9 @@ report saying what is not.
 
 ``RecordingReader`` reads one file or a rotated set:
   - ``iter_annotated_frames()``: depth image (numpy) + its metadata + the annotation, paired by sequence;
-  - ``iter_raw()``: raw tracker reads (with arrival ns), commands sent, and depth frames as
-    ``drivers.depth.frame.DepthFrame``, in capture-time order — what ``replay`` and the mock devices use;
+  - ``iter_raw()``: raw tracker reads (with arrival ns), commands sent, changes of the tracker units'
+    health flags, and depth frames as ``drivers.depth.frame.DepthFrame``, in capture-time order — what
+    the dataset build step and the mock devices use;
   - ``iter_messages(topics)``: decoded protobuf messages of any channel.
 """
 
@@ -409,6 +410,22 @@ class TrackerCommandSent:
     text: str
 
 
+@dataclass(slots=True, frozen=True)
+class TrackerPortFlagsChange:
+    """The health flags a tracker unit's records carry from its read arriving at ``before_read_ns`` on.
+
+    Recorded on /tracker/unitN/port_flags when the driver's health probes changed the flags of a unit
+    (real hardware; see ``service.hardware.HardwareTrackerSource``). ``flags`` maps every port of the
+    unit (0-based) to its ``SensorFlags`` bits (0: healthy); it replaces the flags in force before. A
+    consumer decoding the raw reads sets them on its decoder (``RecordDecoder.set_port_flags``) before
+    feeding that read, as replay does, to get the records the live service got.
+    """
+
+    unit: int
+    before_read_ns: int
+    flags: dict[int, int]
+
+
 @dataclass(slots=True)
 class DepthEvent:
     """A depth frame from the recording with the capture time it was logged at."""
@@ -647,24 +664,30 @@ class RecordingReader:
 
     def iter_raw(
         self, reorder_window_ns: int = 2_000_000_000, decode_images: bool = True
-    ) -> Iterator[TrackerRead | TrackerCommandSent | DepthEvent]:
-        """Raw tracker reads, commands and depth frames in arrival order, as the devices delivered them.
+    ) -> Iterator[TrackerRead | TrackerCommandSent | TrackerPortFlagsChange | DepthEvent]:
+        """Raw tracker reads, commands, health-flag changes and depth frames in arrival order, as the
+        devices delivered them.
 
-        Order key: a read's ``arrival_ns``, a command's ``sent_ns``, a depth frame's ``host_ns`` (when the
-        reader received it; ``DepthEvent.capture_ns`` keeps the time it was logged at). Messages are
-        written batched, so a heap reorders them within ``reorder_window_ns``. With
-        ``decode_images=False`` depth frames come with an empty (0, 0) image: timing and sync need only
-        the metadata, and decoding is most of the cost.
+        Order key: a read's ``arrival_ns``, a command's ``sent_ns``, a flag change's ``before_read_ns``, a
+        depth frame's ``host_ns`` (when the reader received it; ``DepthEvent.capture_ns`` keeps the time
+        it was logged at). A ``TrackerPortFlagsChange`` comes before the read of its unit it applies from
+        (the same arrival ns) whatever the order of the two messages in the file, so a consumer feeding
+        the reads to a decoder applies it first (as replay does). Messages are written batched, so a heap
+        reorders them within ``reorder_window_ns``. With ``decode_images=False`` depth frames come with
+        an empty (0, 0) image: timing and sync need only the metadata, and decoding is most of the cost.
+        Raises RecordingError for a port-flags message whose ports and flags differ in number.
         """
-        heap: list[tuple[int, int, Any]] = []
+        # (time ns, 0 for a flag change / 1 for the rest, file order, event): at equal times a flag change
+        # sorts before the read it was recorded for
+        heap: list[tuple[int, int, int, Any]] = []
         seq = 0
         pending_meta: dict[tuple[Path, int], Any] = {}
         pending_img: dict[tuple[Path, int], np.ndarray] = {}
         no_image = np.zeros((0, 0), np.uint16)
 
-        def push(t: int, ev: Any) -> None:
+        def push(t: int, ev: Any, rank: int = 1) -> None:
             nonlocal seq
-            heapq.heappush(heap, (t, seq, ev))
+            heapq.heappush(heap, (t, rank, seq, ev))
             seq += 1
 
         topics = {S.TOPIC_DEPTH_META, "/tracker/*"}
@@ -692,6 +715,21 @@ class RecordingReader:
                     TrackerCommandSent(msg.unit, msg.sent_ns, msg.data, msg.text),
                 )
                 latest = msg.sent_ns
+            elif topic.endswith("/port_flags"):
+                if len(msg.port) != len(msg.flags):
+                    raise RecordingError(
+                        f"{path}: a {topic} message is inconsistent (ports {len(msg.port)}, "
+                        f"flags {len(msg.flags)}, before read {msg.before_read_ns})"
+                    )
+                push(
+                    msg.before_read_ns,
+                    TrackerPortFlagsChange(
+                        msg.unit,
+                        msg.before_read_ns,
+                        {int(p): int(f) for p, f in zip(msg.port, msg.flags)},
+                    ),
+                    rank=0,
+                )
             elif topic == S.TOPIC_DEPTH_META:
                 if decode_images:
                     pending_meta[(path, t)] = msg
@@ -718,9 +756,9 @@ class RecordingReader:
                 latest = meta.host_ns
             if latest is not None:
                 while heap and heap[0][0] < latest - reorder_window_ns:
-                    yield heapq.heappop(heap)[2]
+                    yield heapq.heappop(heap)[3]
         while heap:
-            yield heapq.heappop(heap)[2]
+            yield heapq.heappop(heap)[3]
 
 
 _MAX_ERRORS = 100
@@ -779,6 +817,7 @@ __all__ = [
     "RecordingError",
     "RecordingReader",
     "TrackerCommandSent",
+    "TrackerPortFlagsChange",
     "TrackerRead",
     "depth_frame_from",
     "rotated_set",

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from drivers.depth.frame import DepthFrame
-from drivers.trakstar.types import TrackerRecord
+from drivers.trakstar.types import SensorFlags, TrackerRecord
 
 
 class DeviceError(Exception):
@@ -47,6 +47,10 @@ class TrackerChunk:
     data: bytes
     records: list[TrackerRecord]
     sent: list[tuple[int, bytes]] = field(default_factory=list)  # commands written since the last read
+    # the health flags set on the unit's decoder right before this read was decoded, every port of the unit,
+    # when they changed (None otherwise): the recorder writes them before the read (/tracker/unitN/port_flags)
+    # and replay sets them on its decoder before feeding it, so flagged records replay the same
+    port_flags: dict[int, SensorFlags] | None = None
 
 
 class DeviceSource(abc.ABC):

@@ -6,7 +6,7 @@ The tracker driver runs its own reader thread per unit (reconnects with backoff,
 flags); ``HardwareTrackerSource`` is the hand-off from it: one source for all units, whose chunks are the
 driver's transport reads, one per chunk. The raw bytes a recording needs come from the driver's
 ``on_raw`` tap (every transport read and every command, with its host ns): they travel in the chunks
-(``data``, ``sent``), with the health flags the driver's probes set (``HardwareTrackerChunk.port_flags``),
+(``data``, ``sent``), with the health flags the driver's probes set (``TrackerChunk.port_flags``),
 and reach the open recording as every chunk does (the pipeline's tracker delivery, gated by epoch).
 
 Tested end to end against emulated units on pty serial lines (tests/e2e/test_hardware_path.py) and on the
@@ -19,7 +19,6 @@ from __future__ import annotations
 import collections
 import logging
 import threading
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from bighand_capture.service.config import Config
@@ -40,16 +39,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-@dataclass(slots=True)
-class HardwareTrackerChunk(TrackerChunk):
-    """A chunk of ``HardwareTrackerSource``: one transport read plus the health flags set on its unit's
-    decoder right before the read was decoded -- every port of the unit, in the decoder's order -- or
-    None when they did not change. The recorder writes them (/tracker/unitN/port_flags) before the read,
-    and replay sets them on its decoder before feeding that read."""
-
-    port_flags: dict[int, SensorFlags] | None = None
-
-
 class HardwareTrackerSource(TrackerSource):
     """All configured trakSTAR units, read by the tracker driver's own threads.
 
@@ -66,7 +55,7 @@ class HardwareTrackerSource(TrackerSource):
     reconnect with backoff, health probes, fatal errors), and the health flags its probes found
     (``Tracker.port_flags``) are put on the records decoded here: a sensor the unit reports unhealthy
     leaves flagged. Replay cannot see those probes, so every change of a decoder's flags travels with the
-    read it was made before (``HardwareTrackerChunk.port_flags``: the full set of the unit's ports) and is
+    read it was made before (``TrackerChunk.port_flags``: the full set of the unit's ports) and is
     recorded on /tracker/unitN/port_flags; replay sets it on its decoder before feeding that read, so a
     session in which the driver flagged a sensor replays bit for bit too. ``rebase()`` clears the
     decoders' flags as well (a fresh replay decoder has none): the flags in force are recorded again
@@ -143,7 +132,7 @@ class HardwareTrackerSource(TrackerSource):
             raise DeviceError(f"tracker: {exc}") from exc
 
     def _decode(self, unit: int, host_ns: int, data: bytes,
-                sent: list[tuple[int, bytes]]) -> HardwareTrackerChunk:
+                sent: list[tuple[int, bytes]]) -> TrackerChunk:
         dec = self._decoders[unit]
         changed = self._apply_health(unit, dec)
         before = self._tails[unit]
@@ -155,7 +144,7 @@ class HardwareTrackerSource(TrackerSource):
             self._carry[unit] = b""
         records = dec.feed(data, host_ns)
         self._tails[unit] = (before + data)[-2 * dec.record_size:]
-        return HardwareTrackerChunk(unit, host_ns, data, records, sent, port_flags=changed)
+        return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed)
 
     def _apply_health(self, unit: int, dec: RecordDecoder) -> dict[int, SensorFlags] | None:
         """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on.
@@ -221,7 +210,7 @@ class HardwareTrackerSource(TrackerSource):
             self._health.pop(u, None)
             self._tails[u] = b""
 
-    def redecode(self, chunk: TrackerChunk) -> HardwareTrackerChunk:
+    def redecode(self, chunk: TrackerChunk) -> TrackerChunk:
         """``chunk`` was decoded just before an epoch change: decode it afresh as the epoch's first read,
         with the bytes the decoder held back before it in front (as ``rebase`` does); every other unit is
         rebased as well."""

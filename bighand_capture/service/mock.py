@@ -18,6 +18,14 @@ Faults for tests (the lowest layer, so the pipeline's own handling is what is ex
 ``unplug(device, at_ns, duration_ns)`` makes the device raise ``DeviceDisconnected`` and lose its events
 for that span; ``sensor_flags(unit, port, flags, at_ns, duration_ns)`` marks that sensor's records
 (e.g. NOT_ATTACHED) the way unit control does through ``RecordDecoder.set_port_flags``.
+
+Recorded health flags: a recording made on the hardware path carries the driver's flag changes
+(/tracker/unitN/port_flags, ``TrackerPortFlagsChange`` from ``iter_raw``, sorted before the read they apply
+from). The world keeps the flag set in force per unit and every read it hands out carries it, so the mock
+source puts them on its decoder before decoding that read -- as ``HardwareTrackerSource`` and replay do --
+also after an unplug (the reads lost then do not lose a change) and after ``rebase()``/``redecode()``. A
+``sensor_flags`` fault is OR-ed onto the recorded flags of its port while active. Each pass of a looped
+session starts with no recorded flags, as the recording did.
 """
 
 from __future__ import annotations
@@ -31,7 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from bighand_capture.recording import schemas as S
-from bighand_capture.recording.reader import DepthEvent, RecordingReader, TrackerRead
+from bighand_capture.recording.reader import (
+    DepthEvent,
+    RecordingReader,
+    TrackerPortFlagsChange,
+    TrackerRead,
+)
 from bighand_capture.service.devices import (
     DepthSource,
     DeviceDisconnected,
@@ -207,9 +220,15 @@ class MockWorld:
         base = self._start_offset_ns or 0
         try:
             while not self._stop.is_set():
+                # the recorded health flags in force per device (port -> SensorFlags): none at the start of
+                # a pass, replaced by each recorded change, carried by every read of the unit from then on
+                recorded: dict[str, dict[int, SensorFlags]] = {}
                 for ev in RecordingReader(self.path).iter_raw():
                     if self._stop.is_set():
                         return
+                    if isinstance(ev, TrackerPortFlagsChange):
+                        recorded[f"tracker{ev.unit}"] = {p: SensorFlags(f) for p, f in ev.flags.items()}
+                        continue
                     if isinstance(ev, TrackerRead):
                         name, t = f"tracker{ev.unit}", ev.arrival_ns
                     elif isinstance(ev, DepthEvent):
@@ -230,7 +249,9 @@ class MockWorld:
                         self._put(dev, ("unplugged", host))
                         continue
                     if isinstance(ev, TrackerRead):
-                        flags = {(f.port): f.flags for f in self._active(name, "flags", t_rel)}
+                        flags = dict(recorded.get(name, {}))
+                        for f in self._active(name, "flags", t_rel):
+                            flags[f.port] = flags.get(f.port, SensorFlags.NONE) | f.flags
                         self._put(dev, ("read", host, ev.data, flags))
                     else:
                         fr = ev.frame
@@ -269,6 +290,7 @@ class MockTrackerSource(TrackerSource):
         # group mode: how a multi-sensor unit streams (one address byte per record)
         self.decoder = RecordDecoder(fmt, unit=unit, group_mode=True, ports=self.ports)
         self._flags: dict[int, SensorFlags] = {}
+        self._announce = False  # after a rebase: the next chunk carries the flags in force (see read)
         self._unplugged = False
         self._reconnected = False
 
@@ -295,29 +317,52 @@ class MockTrackerSource(TrackerSource):
             self.decoder.close()
             self.decoder.reset()
         _, host, data, flags = item
+        changed = self._announce and any(self._flags.values())
+        self._announce = False
         for port in self.ports:
             want = flags.get(port, SensorFlags.NONE)
             if self._flags.get(port, SensorFlags.NONE) != want:
                 self.decoder.set_port_flags(port, want)
                 self._flags[port] = want
+                changed = True
         records = self.decoder.feed(data, host)
         if self._reconnected and records:
             self._reconnected = False
             records = [_with_flag(r, SensorFlags.AFTER_RECONNECT) for r in records[: len(self.ports)]] + records[len(self.ports):]
-        return TrackerChunk(self.unit, host, data, records)
+        # a change travels with the read it was applied before (recorded, so replay decodes the same records)
+        return TrackerChunk(self.unit, host, data, records, port_flags=self._flags_in_force() if changed else None)
+
+    def _flags_in_force(self) -> dict[int, SensorFlags]:
+        return {p: self._flags.get(p, SensorFlags.NONE) for p in self.ports}
 
     def close(self) -> None:
         pass  # nothing to release: the world keeps playing (an unplugged device loses its events)
 
     def rebase(self) -> None:
-        """Restart decoding from a clean state (report counter 0, no pending bytes): a recording starts."""
-        self.decoder.reset()
+        """Restart decoding from a clean state (report counter 0, no pending bytes): a recording starts.
+
+        The health flags in force (recorded changes and active faults, as applied to the last read) stay in
+        force: they are set again on the restarted decoder, as ``HardwareTrackerSource`` sets the driver's
+        flags again on its first read after a rebase; that read carries them (``port_flags``) when a port is
+        flagged, so a recording that starts with a flagged sensor holds them (replay's decoder starts clean)."""
+        self._restart_decoder()
+        self._announce = True
 
     def redecode(self, chunk: TrackerChunk) -> TrackerChunk:
-        """Decode ``chunk``'s bytes again from a clean state (it was read across a recording's start)."""
-        self.decoder.reset()
+        """Decode ``chunk``'s bytes again from a clean state (it was read across a recording's start), with
+        the health flags it was decoded with (carried as ``port_flags`` when a port is flagged: it is the
+        first read of its recording)."""
+        self._restart_decoder()
+        self._announce = False
+        flags = self._flags_in_force() if any(self._flags.values()) else None
         return TrackerChunk(chunk.unit, chunk.host_ns, chunk.data, self.decoder.feed(chunk.data, chunk.host_ns),
-                            chunk.sent)
+                            chunk.sent, port_flags=flags)
+
+    def _restart_decoder(self) -> None:
+        """``decoder.reset()`` and the flags in force set on it again (whatever reset does to them)."""
+        self.decoder.reset()
+        for port in self.ports:
+            self.decoder.set_port_flags(port, self._flags.get(port, SensorFlags.NONE))
 
     def counters(self) -> dict[str, int]:
         st = self.decoder.stats()

@@ -411,7 +411,9 @@ class Pipeline:
                         if item.epoch is None:
                             self._flush_epoch()
                         elif item.epoch > self._sync_epoch:
-                            self._switch_epoch(item.epoch)
+                            # record stop: done once the recording's frames are decided and written, before
+                            # the next epoch's clocks are warmed (~0.5 s the stop need not wait for)
+                            self._switch_epoch(item.epoch, flushed=item.done.set)
                         item.done.set()
                         continue
                     epoch, item = item
@@ -443,11 +445,14 @@ class Pipeline:
             self._process(it)
         self._emit(self.processor.flush())
 
-    def _switch_epoch(self, epoch: int) -> None:
+    def _switch_epoch(self, epoch: int, flushed: Callable[[], None] | None = None) -> None:
         """End the current epoch and start ``epoch`` with fresh timing, sync and IK (as a replay starts),
         the clock models warmed by the pre-roll of what they saw before, which a recording of ``epoch``
-        stores first (timing/preroll.py): its replay starts from the same clock state."""
+        stores first (timing/preroll.py): its replay starts from the same clock state. ``flushed`` is
+        called once the old epoch's results are out."""
         self._flush_epoch()
+        if flushed is not None:
+            flushed()
         self._sync_epoch = epoch
         self.merger = ArrivalMerger(self.n_trackers + 1)
         # the sources restart their report counters at 0 in the new epoch (DeviceThread -> rebase)

@@ -97,7 +97,7 @@ class SessionRecorder:
         for sent_ns, data in chunk.sent:
             self.writer.put_tracker_command(chunk.unit, data, sent_ns)
         ok = True
-        flags = getattr(chunk, "port_flags", None)
+        flags = chunk.port_flags
         if flags is not None:  # refused: counted like a lost read (the replay of the unit would differ)
             ok = self.put_tracker_port_flags(chunk.unit, chunk.host_ns, flags)
         if not chunk.data:

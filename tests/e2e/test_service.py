@@ -144,8 +144,14 @@ def test_unhealthy_sensor_flags_its_frames(service_built) -> None:
     s2 = {s["name"]: s for s in st["sensors"]}["S2"]
     assert s2["unhealthy_records"] > 300  # 0.5 s at 720 Hz
     assert st["sync"]["rejected"]["sensor_unhealthy"] >= 25
-    report = inspect_recording([Path(summary["files"][0])])
+    path = Path(summary["files"][0])
+    report = inspect_recording([path])
     assert report["frames"]["rejected_by_reason"]["sensor_unhealthy"] == st["sync"]["rejected"]["sensor_unhealthy"]
+    # the flag changes are in the file before the reads they apply to: the replay flags the same frames
+    assert report["channels"].get("/tracker/unit0/port_flags", 0) == 2  # on, and off again
+    out = path.with_name("replayed.mcap")
+    replay_recording(path, out)
+    assert annotations(out) == annotations(path)
 
 
 def test_disk_nearly_full_stops_the_recording_cleanly(service_built) -> None:
@@ -210,10 +216,6 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     built.service.handle({"cmd": "record.start", "subject": "s01", "session": "mid"})
     wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
     summary = p.stop_recording()
-    # the recording's clocks carried on from the pre-roll: no tracker counter reset at its start or stop
-    # (the sources restart their counters at 0 there; the pre-roll's are renumbered to end at -1)
-    assert p.processor.status()["timing"]["preroll_s"] > 0
-    assert all(c.resets == 0 for c in p.processor.clock.clocks.values())
     path = Path(summary["files"][0])
     recorded = annotations(path)
     report = inspect_recording([path])
@@ -223,6 +225,10 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     prerolls = [msg for _t, _lt, msg, _p in RecordingReader([path]).iter_messages([S.TOPIC_CLOCK_PREROLL])]
     assert len(prerolls) == 1 and len(prerolls[0].host_ns) > 30 and prerolls[0].camera_domain
     out = tmp_path / "replayed.mcap"
-    replay_recording(path, out)
+    res = replay_recording(path, out)
     assert annotations(out) == recorded
+    # the recording's clocks carried on from the pre-roll: no tracker counter reset at its start (the
+    # sources restart their counters at 0 there; the pre-roll's are renumbered to end at -1)
+    assert res.status["timing"]["preroll_s"] > 0
+    assert all(s["resets"] == 0 for s in res.status["timing"]["streams"] if s["name"].startswith("tracker"))
     assert report["channels"][S.TOPIC_CLOCK_PREROLL] == inspect_recording([out])["channels"][S.TOPIC_CLOCK_PREROLL] == 1
