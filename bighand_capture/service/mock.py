@@ -48,6 +48,7 @@ from bighand_capture.recording.reader import (
 from bighand_capture.service.devices import (
     DepthSource,
     DeviceDisconnected,
+    DeviceError,
     EndOfSession,
     TrackerChunk,
     TrackerSource,
@@ -317,6 +318,11 @@ class MockTrackerSource(TrackerSource):
             self.decoder.close()
             self.decoder.reset()
         _, host, data, flags = item
+        unknown = sorted(set(flags) - set(self.ports))
+        if unknown:
+            raise DeviceError(f"{self.name}: the session flags port(s) {unknown} of unit {self.unit}, which this "
+                              f"configuration does not stream (ports {list(self.ports)}): the config does not "
+                              "match the recording played as mock devices")
         changed = self._announce and any(self._flags.values())
         self._announce = False
         for port in self.ports:

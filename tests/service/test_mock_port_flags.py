@@ -143,3 +143,19 @@ def test_each_loop_starts_without_the_recorded_flags(tmp_path: Path) -> None:
         world.stop()
     one_pass = [SensorFlags.NONE, SensorFlags.NONE, NA, NA, NA, NA]
     assert got == one_pass + one_pass
+
+
+def test_a_flagged_port_the_config_does_not_stream_is_a_clear_error(session: Path) -> None:
+    """The recording flags port 1; a configuration streaming only port 0 of the unit cannot play it
+    truthfully: the reader fails naming the port, instead of dropping the flag."""
+    from bighand_capture.service.devices import DeviceError
+
+    world = MockWorld(session, pace="fast")
+    src = world.tracker(0, FMT, (0,), expected_hz=1000.0)
+    src.open()
+    try:
+        with pytest.raises(DeviceError, match=r"port\(s\) \[1\] of unit 0"):
+            for _ in range(N_READS):
+                src.read(5.0)
+    finally:
+        world.stop()
