@@ -322,7 +322,9 @@ class Pipeline:
         self.results_epoch = -1  # results computed in this epoch go to the open recorder
         self._gate = threading.Lock()  # makes "record this item + queue it" atomic against record start/stop
         self._sync_epoch = 0
-        self.items_before_epoch = 0  # items read before the current recording's start, dropped by sync
+        # items of an earlier epoch reaching the sync thread after a later one's: dropped. Should stay 0 (the
+        # epoch is decided under the gate at delivery); counted, so that a regression shows in the status
+        self.items_before_epoch = 0
         self.devices: list[DeviceThread] = [
             DeviceThread(src, self._deliver_tracker, clock_ns=clock_ns, on_event=self.event,
                          epoch_fn=self._current_epoch)
@@ -624,7 +626,8 @@ class Pipeline:
         now = self.clock_ns()
         status: dict[str, Any] = {
             "devices": [d.status(now) for d in self.devices],
-            "queues": {"sync": self.sync_in.stats() | {"held_for_merge": len(self.merger), "late": self.merger.late}},
+            "queues": {"sync": self.sync_in.stats() | {"held_for_merge": len(self.merger), "late": self.merger.late,
+                               "before_epoch_dropped": self.items_before_epoch}},
             "events": [{"level": lv, "text": t} for lv, t in self._events[-10:]],
         }
         try:

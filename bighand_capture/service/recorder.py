@@ -91,9 +91,9 @@ class SessionRecorder:
         return ok
 
     def put_tracker_raw(self, chunk: TrackerChunk) -> bool:
-        """The raw read behind a chunk: the commands written before it, the driver's health flags set on
-        the decoder before it was decoded (``port_flags`` of a hardware chunk, when they changed), its
-        bytes. Recorded with the chunk, so exactly the chunks of the recording's epoch bring theirs."""
+        """The raw read behind a chunk: the commands written before it, the health flags set on the
+        decoder before it was decoded (``TrackerChunk.port_flags``, when they changed: hardware and mock
+        sources), its bytes. Recorded with the chunk, so exactly the chunks of the recording's epoch bring theirs."""
         for sent_ns, data in chunk.sent:
             self.writer.put_tracker_command(chunk.unit, data, sent_ns)
         ok = True

@@ -215,6 +215,7 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     wait_for(lambda: p.status()["devices"][2]["items"] > 30, what="the devices to stream")
     built.service.handle({"cmd": "record.start", "subject": "s01", "session": "mid"})
     wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
+    late = p.status()["queues"]["sync"]["late"]
     summary = p.stop_recording()
     path = Path(summary["files"][0])
     recorded = annotations(path)
@@ -226,7 +227,7 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     assert len(prerolls) == 1 and len(prerolls[0].host_ns) > 30 and prerolls[0].camera_domain
     out = tmp_path / "replayed.mcap"
     res = replay_recording(path, out)
-    assert annotations(out) == recorded
+    assert annotations(out) == recorded, f"merger late items: {late}"
     # the recording's clocks carried on from the pre-roll: no tracker counter reset at its start (the
     # sources restart their counters at 0 there; the pre-roll's are renumbered to end at -1)
     assert res.status["timing"]["preroll_s"] > 0

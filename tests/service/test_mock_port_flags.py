@@ -159,3 +159,20 @@ def test_a_flagged_port_the_config_does_not_stream_is_a_clear_error(session: Pat
                 src.read(5.0)
     finally:
         world.stop()
+
+
+def test_the_first_read_after_a_rebase_carries_the_flags_in_force(session: Path) -> None:
+    """A recording that starts with a flagged sensor gets the flags with its first read (replay's decoder
+    starts healthy): after ``rebase`` the next chunk, or a ``redecode``d one, carries ``port_flags``."""
+    world = MockWorld(session, pace="fast")
+    src = _source(world)
+    flagged = {0: SensorFlags.NONE, 1: NA}
+    try:
+        chunks = [_next(src) for _ in range(3)]  # read 2: port 1 flagged from here (a change: carried)
+        assert [c.port_flags for c in chunks] == [None, None, flagged]
+        src.rebase()
+        assert src.redecode(chunks[2]).port_flags == flagged
+        src.rebase()
+        assert _next(src).port_flags == flagged  # read 3: no change, but the first of the new epoch
+    finally:
+        world.stop()

@@ -301,8 +301,8 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
         ],
     ),
     "TrackerPortFlags": (
-        "The health flags the driver put on one trakSTAR unit's records from one transport read on "
-        "(its health probes); replay applies them to its decoder before decoding that read.",
+        "The health flags put on one trakSTAR unit's records from one transport read on (the driver's "
+        "health probes, or a mock session's); replay applies them to its decoder before decoding that read.",
         [
             ("unit", "uint32", False, "unit index in the configuration (0-based)"),
             (
