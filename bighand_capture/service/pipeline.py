@@ -326,11 +326,11 @@ class Pipeline:
         # epoch is decided under the gate at delivery); counted, so that a regression shows in the status
         self.items_before_epoch = 0
         self.devices: list[DeviceThread] = [
-            DeviceThread(src, self._deliver_tracker, clock_ns=clock_ns, on_event=self.event,
+            DeviceThread(src, self._deliver, clock_ns=clock_ns, on_event=self.event,
                          epoch_fn=self._current_epoch)
             for src in trackers
         ]
-        self.camera_thread = DeviceThread(camera, self._deliver_depth, clock_ns=clock_ns, on_event=self.event,
+        self.camera_thread = DeviceThread(camera, self._deliver, clock_ns=clock_ns, on_event=self.event,
                                           epoch_fn=self._current_epoch)
         self.devices.append(self.camera_thread)
         self._lock = threading.RLock()  # guards recorder / session swaps
@@ -366,30 +366,24 @@ class Pipeline:
     def _current_epoch(self) -> int:
         return self.epoch
 
-    def _deliver_tracker(self, thread: DeviceThread, chunk: TrackerChunk) -> None:
-        # under the gate (which start/stop_recording take to change the epoch): the epoch check, a rare
-        # re-decode and two non-blocking puts. So the items of an epoch all queue before any of the next,
-        # and the next recording's first tracker records follow the pre-roll's last ones without a gap
-        with self._gate:
-            e = self.epoch
-            if e != thread.epoch:
-                chunk = thread.adopt_epoch(e, chunk)
-            rec = self.recorder
-            if rec is not None and e == self.raw_epoch:
-                rec.put_tracker_raw(chunk)
-            ok = self.sync_in.put((e, chunk))
-        if not ok:
-            thread.stats.overflow += 1
+    def _deliver(self, thread: DeviceThread, item: Any) -> None:
+        """A reader thread's item: to the open recording (raw) and to the sync thread, tagged with its epoch.
 
-    def _deliver_depth(self, thread: DeviceThread, frame: DepthFrame) -> None:
+        Under the gate (which start/stop_recording take to change the epoch): the epoch check, a rare
+        re-decode and two non-blocking puts. So the items of an epoch all queue before any of the next, and
+        the next recording's first tracker records follow the pre-roll's last ones without a gap.
+        """
         with self._gate:
             e = self.epoch
             if e != thread.epoch:
-                frame = thread.adopt_epoch(e, frame)
+                item = thread.adopt_epoch(e, item)
             rec = self.recorder
             if rec is not None and e == self.raw_epoch:
-                rec.put_depth(frame)
-            ok = self.sync_in.put((e, frame))
+                if isinstance(item, TrackerChunk):
+                    rec.put_tracker_raw(item)
+                else:
+                    rec.put_depth(item)
+            ok = self.sync_in.put((e, item))
         if not ok:
             thread.stats.overflow += 1
 

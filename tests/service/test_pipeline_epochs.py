@@ -42,12 +42,12 @@ def test_an_item_read_before_the_start_but_delivered_after_joins_the_recording()
     pipe = Pipeline(units, camera, processor=None, recorder_factory=lambda session: rec)  # type: ignore[arg-type]
     t0, t1 = pipe.devices[0], pipe.devices[1]
     old = TrackerChunk(1, 1_000, b"\x01", [], [])
-    pipe._deliver_tracker(t1, TrackerChunk(1, 900, b"\x00", [], []))  # before the recording: epoch 0
+    pipe._deliver(t1, TrackerChunk(1, 900, b"\x00", [], []))  # before the recording: epoch 0
     # unit 1's thread has read `old` (epoch 0) when the recording starts; unit 0 delivers first
     pipe.start_recording(SessionInfo("s01", "t", "schemed", Path("."), 0, 0.0))
     t0.epoch = pipe.epoch  # unit 0's thread saw the new epoch before its read (it rebased its decoder)
-    pipe._deliver_tracker(t0, TrackerChunk(0, 1_100, b"\x02", [], []))
-    pipe._deliver_tracker(t1, old)
+    pipe._deliver(t0, TrackerChunk(0, 1_100, b"\x02", [], []))
+    pipe._deliver(t1, old)
     queued = pipe.sync_in.get_batch(10, 0.0)
     assert [(e, c.unit, c.host_ns) for e, c in queued] == [(0, 1, 900), (1, 0, 1_100), (1, 1, 1_000)]
     assert units[1].redecoded == [old] and units[0].redecoded == []  # decoded afresh as its epoch's first
