@@ -428,6 +428,17 @@ class TrackerPortFlagsChange:
     flags: dict[int, int]
 
 
+def port_flags_change(msg: Any, path: Path | str, topic: str) -> TrackerPortFlagsChange:
+    """A /tracker/unitN/port_flags message as a change; RecordingError naming the file and topic when its
+    ports and flags differ in number."""
+    if len(msg.port) != len(msg.flags):
+        raise RecordingError(
+            f"{path}: a {topic} message is inconsistent (ports {len(msg.port)}, flags {len(msg.flags)}, "
+            f"before read {msg.before_read_ns})"
+        )
+    return TrackerPortFlagsChange(msg.unit, msg.before_read_ns, {int(p): int(f) for p, f in zip(msg.port, msg.flags)})
+
+
 @dataclass(slots=True)
 class DepthEvent:
     """A depth frame from the recording with the capture time it was logged at."""
@@ -718,20 +729,7 @@ class RecordingReader:
                 )
                 latest = msg.sent_ns
             elif topic.endswith("/port_flags"):
-                if len(msg.port) != len(msg.flags):
-                    raise RecordingError(
-                        f"{path}: a {topic} message is inconsistent (ports {len(msg.port)}, "
-                        f"flags {len(msg.flags)}, before read {msg.before_read_ns})"
-                    )
-                push(
-                    msg.before_read_ns,
-                    TrackerPortFlagsChange(
-                        msg.unit,
-                        msg.before_read_ns,
-                        {int(p): int(f) for p, f in zip(msg.port, msg.flags)},
-                    ),
-                    rank=0,
-                )
+                push(msg.before_read_ns, port_flags_change(msg, path, topic), rank=0)
             elif topic == S.TOPIC_DEPTH_META:
                 if decode_images:
                     pending_meta[(path, t)] = msg
@@ -820,6 +818,7 @@ __all__ = [
     "RecordingReader",
     "TrackerCommandSent",
     "TrackerPortFlagsChange",
+    "port_flags_change",
     "TrackerRead",
     "depth_frame_from",
     "rotated_set",

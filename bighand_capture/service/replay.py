@@ -29,8 +29,10 @@ from bighand_capture.recording import proto
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.reader import (
     Integrity,
+    RecordingError,
     RecordingReader,
     _add_error,
+    port_flags_change,
     scan_records,
 )
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
@@ -128,11 +130,11 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                 yield ("copy", topic, rec.log_time, rec.data)
             elif topic.startswith("/tracker/unit") and topic.endswith("/port_flags"):
                 yield ("copy", topic, rec.log_time, rec.data)
-                flags = proto.TrackerPortFlags.FromString(rec.data)
-                if len(flags.port) != len(flags.flags):
-                    raise ReplayError(f"{path}: a {topic} message is inconsistent (ports {len(flags.port)}, "
-                                      f"flags {len(flags.flags)})")
-                heapq.heappush(heap, (flags.before_read_ns, 0, seq, ("port_flags", flags)))
+                try:
+                    change = port_flags_change(proto.TrackerPortFlags.FromString(rec.data), path, topic)
+                except RecordingError as exc:
+                    raise ReplayError(str(exc)) from None
+                heapq.heappush(heap, (change.before_read_ns, 0, seq, ("port_flags", change)))
                 seq += 1
             elif topic == S.TOPIC_CLOCK_PREROLL:
                 yield ("copy", topic, rec.log_time, rec.data)
@@ -301,14 +303,14 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                 continue
             if kind == "port_flags":
                 # the driver's health flags from this read of the unit on, as live (HardwareTrackerSource)
-                msg = ev[1]
-                if msg.unit not in decoders:
-                    raise ReplayError(f"port flags of unit {msg.unit} but the config has {n_units} unit(s)")
+                change = ev[1]
+                if change.unit not in decoders:
+                    raise ReplayError(f"port flags of unit {change.unit} but the config has {n_units} unit(s)")
                 try:
-                    for port, flags in zip(msg.port, msg.flags, strict=True):
-                        decoders[msg.unit].set_port_flags(port, SensorFlags(flags))
+                    for port, flags in change.flags.items():
+                        decoders[change.unit].set_port_flags(port, SensorFlags(flags))
                 except ValueError as exc:
-                    raise ReplayError(f"{inp}: unit {msg.unit} port flags: {exc}") from None
+                    raise ReplayError(f"{inp}: unit {change.unit} port flags: {exc}") from None
                 continue
             if kind == "read":
                 _, unit, t, data, _transport = ev
