@@ -1,3 +1,3 @@
 """bighand-capture: the BigHand2.2M capture system (trakSTAR + depth camera -> IK-annotated MCAP)."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

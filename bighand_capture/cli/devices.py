@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import asdict, is_dataclass
 from typing import Any
 
-from bighand_capture.cli.errors import CliError
+from bighand_capture.cli.errors import CliError, UsageError
 
 DESCRIPTION = """\
 List the hardware this machine can capture from, and probe each trakSTAR unit: its USB ids, bus/port
@@ -19,6 +19,13 @@ serial numbers, which sensor ports have a sensor, and any error the unit reports
 
 Probing talks to the unit (stop stream, EXAMINE VALUE); do not run it while a capture is recording from
 the same unit. Use --no-probe to only list what the USB bus shows.
+
+--selftest also runs the first-contact self-test on each unit (the service runs it too, at start and at
+every replug): with every attached sensor held STILL and turned ~30 deg away from the transmitter's
+axes, it reads each sensor in POSITION/ANGLES (the documented reference), POSITION/MATRIX and
+POSITION/QUATERNION and decides how this unit sends matrices and quaternions; then it streams for a few
+seconds and measures records/s per port, and falls back to POINT polling where group-mode streaming does
+not deliver. The report is what to paste into a bug report (docs/HARDWARE.md says what each line means).
 """
 
 EPILOG = """\
@@ -27,7 +34,11 @@ examples:
   bighand-capture devices --json               # the same as one JSON object
   bighand-capture devices --serial /dev/ttyUSB0 --baud 115200   # also probe a unit on RS-232
 
-exit codes: 0 listed (even when nothing is attached), 1 a --serial probe failed, 2 bad usage.
+  bighand-capture devices --selftest --json    # the self-test of every USB unit, as JSON
+  bighand-capture devices --serial /dev/pts/3 --selftest   # against `trakstar emulate --pty --still`
+
+exit codes: 0 listed (even when nothing is attached), 1 a --serial probe failed or a self-test found an
+inconsistency, 2 bad usage.
 If a unit is listed without a serial number, the device node is not readable: install the udev rules
 from systemd/ (or run as a user in the plugdev group).
 """
@@ -49,22 +60,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--baud", type=int, default=115200, help="baud rate for --serial (default 115200)")
     p.add_argument("--timeout", type=float, default=1.0, metavar="S",
                    help="seconds to wait for each answer while probing (default 1.0)")
+    p.add_argument("--selftest", action="store_true",
+                   help="run the first-contact self-test on each unit (sensors held still; see above)")
+    p.add_argument("--rate", type=float, default=240.0, metavar="HZ",
+                   help="measurement rate the self-test streams at (default 240)")
+    p.add_argument("--stream-s", type=float, default=2.0, metavar="S",
+                   help="seconds the self-test streams for (default 2)")
     p.set_defaults(func=run)
 
 
-def _probe(transport: Any, timeout_s: float) -> dict[str, object]:
+SelfTestOptions = tuple[float, float] | None
+"""(rate_hz, stream_s) of the self-test, or None for no self-test."""
+
+
+def _probe(transport: Any, timeout_s: float, selftest: SelfTestOptions = None) -> dict[str, object]:
+    from drivers.trakstar.selftest import run_selftest
     from drivers.trakstar.unit import TrakstarUnit
 
     unit = TrakstarUnit(transport, response_timeout_s=timeout_s)
     try:
         identity = unit.open()
         health = unit.health()
-        return {"ok": True, "identity": identity.to_json(), "health": health.to_json()}
+        out: dict[str, object] = {"ok": True, "identity": identity.to_json(), "health": health.to_json()}
+        if selftest is not None:
+            report = run_selftest(unit, rate_hz=selftest[0], stream_s=selftest[1])
+            out["selftest"] = report.to_json()
+            out["selftest_text"] = report.to_text()
+        return out
     finally:
         unit.close()
 
 
-def probe_usb(backend: Any, *, probe: bool, timeout_s: float) -> dict[str, object]:
+def probe_usb(backend: Any, *, probe: bool, timeout_s: float, selftest: SelfTestOptions = None) -> dict[str, object]:
     """List (and probe) USB units; never raises: problems are reported in the result."""
     from drivers.trakstar.errors import TrakstarError
     from drivers.trakstar.usb_transport import UsbTransport, list_usb_units
@@ -79,21 +106,21 @@ def probe_usb(backend: Any, *, probe: bool, timeout_s: float) -> dict[str, objec
         if probe:
             try:
                 sel = {"serial_number": info.serial_number} if info.serial_number else {"location": info.location}
-                entry["probe"] = _probe(UsbTransport.open(backend=backend, **sel), timeout_s)
+                entry["probe"] = _probe(UsbTransport.open(backend=backend, **sel), timeout_s, selftest)
             except (TrakstarError, ValueError) as exc:
                 entry["probe"] = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
         out.append(entry)
     return {"units": out, "error": None}
 
 
-def probe_serial(port: str, baud: int, timeout_s: float) -> dict[str, object]:
+def probe_serial(port: str, baud: int, timeout_s: float, selftest: SelfTestOptions = None) -> dict[str, object]:
     """Probe one unit on RS-232; never raises."""
     from drivers.trakstar.errors import TrakstarError
     from drivers.trakstar.serial_transport import SerialTransport
 
     entry: dict[str, object] = {"port": port, "baud": baud}
     try:
-        entry["probe"] = _probe(SerialTransport(port, baud), timeout_s)
+        entry["probe"] = _probe(SerialTransport(port, baud), timeout_s, selftest)
     except (TrakstarError, ValueError) as exc:
         entry["probe"] = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
     return entry
@@ -132,7 +159,7 @@ def _text(result: dict[str, Any]) -> str:
     if usb["error"]:
         lines.append(f"  error: {usb['error']}")
     if not usb["units"] and not usb["error"]:
-        lines.append("  none found (ids 04b4:1005, 04b4:1003, 21e2:1005, 21e2:1008)")
+        lines.append("  none found (ids 04b4:1005, 04b4:1003, 21e2:1003, 21e2:1005, 21e2:1008)")
     for u in usb["units"]:
         lines.append(f"  {u['vendor_id']}:{u['product_id']} {u['family']} at {u['location']} "
                      f"serial {u['serial_number'] or '?'}" + (f"  ({u['error']})" if u["error"] else ""))
@@ -162,6 +189,8 @@ def _probe_lines(probe: dict[str, Any] | None) -> list[str]:
            f"{ident['transmitter_serial']}", f"    sensors: {sensors}",
            f"    status word {health['status_word']}, error code {health['error_code']}"]
     out += [f"    problem: {p}" for p in health["problems"]]
+    if "selftest_text" in probe:
+        out += ["    " + line for line in str(probe["selftest_text"]).splitlines()]
     return out
 
 
@@ -169,10 +198,17 @@ def run(args: argparse.Namespace) -> int:
     """Entry of `bighand-capture devices`."""
     if args.baud <= 0:
         raise CliError(f"--baud must be positive, got {args.baud}")
+    if args.selftest and args.no_probe:
+        raise UsageError("--selftest talks to the units: it cannot go with --no-probe")
+    if not 20.0 <= args.rate <= 255.0:
+        raise UsageError(f"--rate must be 20..255 Hz, got {args.rate:g}")
+    if not 0.2 <= args.stream_s <= 60.0:
+        raise UsageError(f"--stream-s must be 0.2..60 s, got {args.stream_s:g}")
+    selftest = (args.rate, args.stream_s) if args.selftest else None
     backend = _usb_backend_factory() if _usb_backend_factory is not None else None
     result: dict[str, Any] = {
-        "trakstar_usb": probe_usb(backend, probe=not args.no_probe, timeout_s=args.timeout),
-        "trakstar_serial": [probe_serial(p, args.baud, args.timeout) for p in args.serial],
+        "trakstar_usb": probe_usb(backend, probe=not args.no_probe, timeout_s=args.timeout, selftest=selftest),
+        "trakstar_serial": [probe_serial(p, args.baud, args.timeout, selftest) for p in args.serial],
         "depth": list_depth(),
     }
     if args.json:
@@ -181,4 +217,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(_text(result))
     failed = [s["port"] for s in result["trakstar_serial"] if not s["probe"]["ok"]]
-    return 1 if failed else 0
+    probes = [u.get("probe") for u in result["trakstar_usb"]["units"]] + [s["probe"] for s in result["trakstar_serial"]]
+    inconsistent = [p for p in probes if p and p.get("selftest") is not None and not p["selftest"]["ok"]]
+    return 1 if failed or inconsistent else 0

@@ -31,7 +31,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         res = replay_recording(src, Path(args.out), hand=Path(args.hand) if args.hand else None,
                                calibration=Path(args.calibration) if args.calibration else None,
-                               sync_mode=args.sync_mode, config=Path(args.config) if args.config else None)
+                               sync_mode=args.sync_mode, config=Path(args.config) if args.config else None,
+                               quaternion_convention=args.quaternion_convention,
+                               matrix_convention=args.matrix_convention)
     except (ReplayError, ConfigError, RecordingError, ValueError, OSError) as exc:
         raise CliError(str(exc)) from None
     summary = {"output": str(res.output), "frames": res.frames, "annotated": res.annotated,
@@ -58,5 +60,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--calibration", metavar="FILE", help="calibration file to use instead of the recorded one")
     p.add_argument("--sync-mode", choices=SYNC_MODES, help="synchroniser mode instead of the recorded one")
     p.add_argument("--config", metavar="PATH", help="service config to take tracker/camera/sync settings from")
+    p.add_argument("--quaternion-convention", choices=("hamilton", "conjugate"),
+                   help="read the units' QUATERNION words this way instead of as the file says it was recorded "
+                        "(files without the setting, made before 0.2, are read as hamilton; `devices --selftest` "
+                        "tells what your unit sends)")
+    p.add_argument("--matrix-convention", choices=("manual", "transposed"),
+                   help="read the units' MATRIX words this way instead of as the file says it was recorded")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_replay)

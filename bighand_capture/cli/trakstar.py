@@ -17,7 +17,15 @@ from typing import BinaryIO, TextIO
 
 from bighand_capture.cli.errors import CliError, UsageError
 from drivers.trakstar.decoder import RecordDecoder
-from drivers.trakstar.types import RecordFormat, SensorFlags, TrackerRecord
+from drivers.trakstar.types import (
+    DEFAULT_MATRIX_CONVENTION,
+    DEFAULT_QUATERNION_CONVENTION,
+    MatrixConvention,
+    QuaternionConvention,
+    RecordFormat,
+    SensorFlags,
+    TrackerRecord,
+)
 
 FORMAT_NAMES: dict[str, RecordFormat] = {
     "position": RecordFormat.POSITION,
@@ -121,7 +129,19 @@ def _add_decode(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--range-in", type=int, choices=(36, 72), default=36, help="position range in inch (default 36)")
     p.add_argument("--button", action="store_true", help="records carry a button byte")
     p.add_argument("--unit", type=int, default=0, help="unit index to put on the records (default 0)")
+    _add_convention_options(p, "how the unit's")
     p.set_defaults(func=cmd_decode)
+
+
+def _add_convention_options(p: argparse.ArgumentParser, whose: str) -> None:
+    p.add_argument("--quaternion-convention", choices=[c.value for c in QuaternionConvention],
+                   default=DEFAULT_QUATERNION_CONVENTION.value,
+                   help=f"{whose} QUATERNION words relate to the sensor rotation: conjugate (the public "
+                   "record, default) or hamilton (what recordings made before version 0.2 assumed); "
+                   "`devices --selftest` measures it")
+    p.add_argument("--matrix-convention", choices=[c.value for c in MatrixConvention],
+                   default=DEFAULT_MATRIX_CONVENTION.value,
+                   help=f"{whose} MATRIX words are ordered: manual (the Flock guide's, default) or transposed")
 
 
 def _parse_ports(text: str) -> tuple[int, ...]:
@@ -175,13 +195,16 @@ def decode_stream(
     button: bool,
     unit: int = 0,
     chunk_bytes: int = 1 << 16,
+    quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION,
+    matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION,
 ) -> RecordDecoder:
     """Decode ``src`` to JSON lines on ``out``; returns the decoder (for its stats)."""
     first = src.read(chunk_bytes)
     if ports is None:
         ports = _detect_ports(first[:4096], fmt, range_in, button) if group_mode else (0,)
     try:
-        decoder = RecordDecoder(fmt, unit=unit, group_mode=group_mode, ports=ports, range_in=range_in, button=button)
+        decoder = RecordDecoder(fmt, unit=unit, group_mode=group_mode, ports=ports, range_in=range_in, button=button,
+                                quaternion_convention=quaternion_convention, matrix_convention=matrix_convention)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     chunk = first
@@ -211,6 +234,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
             range_in=args.range_in,
             button=args.button,
             unit=args.unit,
+            quaternion_convention=QuaternionConvention(args.quaternion_convention),
+            matrix_convention=MatrixConvention(args.matrix_convention),
         )
         sys.stdout.flush()
     except BrokenPipeError:  # `| head`: the reader has what it wanted
@@ -253,6 +278,9 @@ def _add_emulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, default=80.0, metavar="HZ", help="measurement rate 20..255 Hz (default 80)")
     p.add_argument("--sensors", type=int, default=1, metavar="N", help="sensor ports on the unit, 1..4 (default 1)")
     p.add_argument("--motion", default=None, metavar="CSV", help="six-sensor recording to replay (default synthetic)")
+    p.add_argument("--still", action="store_true",
+                   help="hold every sensor still at a pose turned away from the transmitter's axes (what the "
+                        "first-contact self-test asks for; instead of --motion)")
     p.add_argument("--first-sensor", type=int, default=0, metavar="S",
                    help="recording sensor (0-based) that port 0 shows; ports follow in order (default 0)")
     p.add_argument("--baud", type=int, default=None, metavar="N", help="pace output at this line rate (default: no pacing)")
@@ -260,7 +288,39 @@ def _add_emulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--phase-error-rate", type=float, default=0.0, help="fraction of reports with a corrupted byte")
     p.add_argument("--drop-rate", type=float, default=0.0, help="fraction of measurement reports skipped")
     p.add_argument("--seed", type=int, default=0, help="seed of the random faults (default 0)")
+    g = p.add_argument_group("behaviours the public record leaves open (defaults: what it says)")
+    _add_convention_options(g, "how the emulated unit's")
+    g.add_argument("--no-group-stream", action="store_true",
+                   help="'@' ignores group mode: one port's records, no address bytes")
+    g.add_argument("--records-per-cycle", type=int, choices=(1, 3), default=3,
+                   help="records per measurement cycle on the wire (default 3: rate 240 -> 720/s)")
+    g.add_argument("--status-word", choices=("flock", "zero"), default="flock",
+                   help="the status word's layout: the Flock guide's bits, or always 0x0000")
+    g.add_argument("--transmitter-off", action="store_true",
+                   help="the transmitter stays off until NEXT TRANSMITTER 0x30 0x00")
     p.set_defaults(func=cmd_emulate)
+
+
+def behaviour_from_args(args: argparse.Namespace):  # -> DeviceBehaviour
+    """The emulator's ``DeviceBehaviour`` from `trakstar emulate`'s switches."""
+    from drivers.trakstar.emulator import DeviceBehaviour
+
+    return DeviceBehaviour(
+        quaternion_convention=QuaternionConvention(args.quaternion_convention),
+        matrix_convention=MatrixConvention(args.matrix_convention),
+        group_stream=not args.no_group_stream,
+        records_per_cycle=args.records_per_cycle,
+        status_word=args.status_word,
+        transmitter_on_at_power_on=not args.transmitter_off,
+    )
+
+
+def still_motion(n_sensors: int):  # -> StaticMotion
+    """Sensors held still, each turned 20-60 deg about every axis (a pose the self-test can read)."""
+    from drivers.trakstar.motion import Pose, StaticMotion
+
+    return StaticMotion([Pose((150.0 + 15.0 * s, -40.0 + 10.0 * s, 80.0), (35.0 + 25.0 * s, 20.0 + 5.0 * s, -50.0 + 20.0 * s))
+                         for s in range(n_sensors)])
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
@@ -278,8 +338,11 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             raise UsageError(f"--{name.replace('_', '-')} must be 0..1, got {getattr(args, name)}")
     if args.baud is not None and args.baud <= 0:
         raise UsageError(f"--baud must be positive, got {args.baud}")
+    if args.still and args.motion:
+        raise UsageError("--still and --motion both say how the sensors move: give one")
     try:
-        motion = load_motion(args.motion, n_sensors=args.first_sensor + args.sensors)
+        motion = (still_motion(args.first_sensor + args.sensors) if args.still
+                  else load_motion(args.motion, n_sensors=args.first_sensor + args.sensors))
     except (OSError, ValueError) as exc:
         raise CliError(f"cannot load motion {args.motion}: {exc}") from None
     sensors = list(range(args.first_sensor, args.first_sensor + args.sensors))
@@ -292,6 +355,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         motion_sensors=sensors,
         serial_number=args.serial_number,
         faults=FaultPlan(phase_error_rate=args.phase_error_rate, drop_rate=args.drop_rate, seed=args.seed),
+        behaviour=behaviour_from_args(args),
     )
     done = threading.Event()
 
@@ -305,7 +369,8 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         print(link.slave_path, flush=True)
         print(
             f"trakstar emulate: {args.sensors} sensor(s), rate {args.rate:g} Hz "
-            f"({3 * args.rate:g} records/s per sensor), motion {args.motion or 'synthetic'}, "
+            f"({args.records_per_cycle * args.rate:g} records/s per sensor), motion {args.motion or 'synthetic'}, "
+            f"behaviour {json.dumps(unit.behaviour.to_json(), sort_keys=True)}, "
             f"{'baud ' + str(args.baud) if args.baud else 'no pacing'}; SIGINT/SIGTERM to stop",
             file=sys.stderr,
             flush=True,

@@ -11,7 +11,7 @@ import os
 import shutil
 import socket
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -165,7 +165,7 @@ def _check_usb_unit(index: int, serial: str | None, backend: Any = None) -> Chec
     except Exception as exc:  # noqa: BLE001 - permissions, a broken bus: name it
         return CheckResult(f"tracker unit {index}", False, f"cannot enumerate USB ({exc}): install libusb-1.0")
     if not found:
-        return CheckResult(f"tracker unit {index}", False, "no trakSTAR on USB (ids 04b4:1005/1003, 21e2:1005/1008): "
+        return CheckResult(f"tracker unit {index}", False, "no trakSTAR on USB (ids 04b4:1005/1003, 21e2:1003/1005/1008): "
                                                           "plug it in and power it on")
     if serial is None:
         return CheckResult(f"tracker unit {index}", True, f"{len(found)} trakSTAR unit(s) on USB")
@@ -188,7 +188,8 @@ def check_tracker_connects(config: Config, *, usb_backend: Any = None, timeout_s
     from drivers.trakstar.types import RecordFormat
 
     fmt = RecordFormat[config.tracker.record_format]
-    specs = unit_specs(config, fmt, usb_backend=usb_backend)
+    # the self-test runs when the service itself first connects (its result belongs to the service's status)
+    specs = [replace(s, selftest=False) for s in unit_specs(config, fmt, usb_backend=usb_backend)]
     sensors = {n: (m.unit, m.port) for n, m in config.tracker.sensors.items()}
     try:
         tracker = Tracker(specs, sensors, options=TrackerOptions(max_reconnect_attempts=None))

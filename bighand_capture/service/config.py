@@ -51,6 +51,10 @@ RECORD_FORMATS = (
 )
 
 
+QUATERNION_CONVENTIONS = ("auto", "hamilton", "conjugate")
+MATRIX_CONVENTIONS = ("auto", "manual", "transposed")
+
+
 class ConfigError(ValueError):
     """The configuration is invalid; ``key`` is the dotted path of the offending entry."""
 
@@ -86,8 +90,14 @@ class TrackerConfig:
     units: tuple[TrackerUnitConfig, ...]
     sensors: dict[str, SensorMapping]
     measurement_rate_hz: float = 240.0  # x3 records per cycle = 720 records/s per sensor
-    record_format: str = "POSITION_QUATERNION"
+    record_format: str = "POSITION_ANGLES"
     latency_us: float = 0.0  # constant one-way latency, not observable from arrival times
+    # how the units' QUATERNION / MATRIX words relate to the sensor rotation (drivers.trakstar.types):
+    # "auto" = what the first-contact self-test measures (mock devices: what their session was made with)
+    quaternion_convention: str = "auto"
+    matrix_convention: str = "auto"
+    selftest: bool = True  # run the first-contact self-test on each real unit at start and replug
+    selftest_stream_s: float = 2.0
 
     @property
     def records_per_s(self) -> float:
@@ -384,8 +394,12 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         units=tuple(units),
         sensors=sensors,
         measurement_rate_hz=tr.number("measurement_rate_hz", 240.0, minimum=20, maximum=255),
-        record_format=tr.string("record_format", "POSITION_QUATERNION", choices=RECORD_FORMATS),
+        record_format=tr.string("record_format", "POSITION_ANGLES", choices=RECORD_FORMATS),
         latency_us=tr.number("latency_us", 0.0, minimum=-1e6, maximum=1e6),
+        quaternion_convention=tr.string("quaternion_convention", "auto", choices=QUATERNION_CONVENTIONS),
+        matrix_convention=tr.string("matrix_convention", "auto", choices=MATRIX_CONVENTIONS),
+        selftest=tr.boolean("selftest", True),
+        selftest_stream_s=tr.number("selftest_stream_s", 2.0, minimum=0.2, maximum=30.0),
     )
     tr.finish()
 

@@ -23,7 +23,7 @@ import numpy as np
 from bighand_capture import __version__
 from bighand_capture.calibration.file import Calibration, Provenance
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
-from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, SyntheticSession, generate
+from bighand_capture.service.demo_session import QUATERNION_CONVENTION, SENSOR_PORTS, DemoSpec, SyntheticSession, generate
 from drivers.depth.frame import DepthFrame
 
 CONFIG_TEMPLATE = """\
@@ -46,6 +46,7 @@ loop = true
 [tracker]
 measurement_rate_hz = {rate}
 record_format = "POSITION_QUATERNION"
+quaternion_convention = "{quaternion_convention}"
 latency_us = {tracker_latency_us}
 [[tracker.units]]
 transport = "usb"
@@ -129,7 +130,8 @@ def write_session_mcap(path: Path, session: SyntheticSession, compression: str =
         SessionInfo(realtime_offset_ns=1_781_000_000_000_000_000 - session.t0_ns, subject="demo", session="demo",
                     mode="schemed", software_version=__version__,
                     devices={"tracker0.model": "synthetic trakSTAR", "tracker1.model": "synthetic trakSTAR",
-                             "camera.model": "synthetic SR300"},
+                             "camera.model": "synthetic SR300",
+                             **{f"tracker{u}.quaternion_convention": QUATERNION_CONVENTION.value for u in (0, 1)}},
                     config={"demo.duration_s": str(session.spec.duration_s), "demo.seed": str(session.spec.seed),
                             **{f"mock.loop.{k}": repr(v) for k, v in session.loop.items()}}),
     )
@@ -160,7 +162,7 @@ def write_demo_fixture(out: str | Path, spec: DemoSpec = DemoSpec()) -> dict[str
                         lost_records=np.asarray(session.lost_records, dtype=np.int64).reshape(-1, 3))
     sensors = "\n".join(f"S{i + 1} = {{ unit = {u}, port = {p} }}" for i, (u, p) in enumerate(SENSOR_PORTS))
     (out / "config.toml").write_text(CONFIG_TEMPLATE.format(
-        rate=spec.measurement_rate_hz, tracker_latency_us=spec.tracker_floor_ns[0] / 1000.0,
+        rate=spec.measurement_rate_hz, quaternion_convention=QUATERNION_CONVENTION.value, tracker_latency_us=spec.tracker_floor_ns[0] / 1000.0,
         camera_latency_us=spec.camera_floor_ns / 1000.0, sensors=sensors))
     summary = write_session_mcap(out / "session.mcap", session)
     summary["duration_s"] = spec.duration_s

@@ -44,12 +44,14 @@ from bighand_capture.service.render import SensorModel, render_frame
 from bighand_capture.sim.streams import JITTER_MODELS, SimConfig, simulate
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.decoder import encode_record
-from drivers.trakstar.types import RecordFormat
+from drivers.trakstar.types import DEFAULT_QUATERNION_CONVENTION, RecordFormat
 
 # Sensor wiring of the demo rig (as in the real two-unit recordings of ../shared/data): S1..S4 on unit 0
 # ports 0..3, S5 and S6 on unit 1 ports 0..1.
 SENSOR_PORTS: tuple[tuple[int, int], ...] = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 0), (1, 1))
 RECORD_FORMAT = RecordFormat.POSITION_QUATERNION
+QUATERNION_CONVENTION = DEFAULT_QUATERNION_CONVENTION  # how the synthetic units send quaternions (stated in
+# the generated config and session metadata, so that the session is read back as it was made)
 
 # Extremal poses: bit f set = finger f (thumb..little) maximally bent. A few of the 32, chosen so that
 # the transitions cover all-open <-> fist, single fingers and mixed pairs (the paper's schemed protocol).
@@ -271,7 +273,8 @@ def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> Syn
                 if (k, j) in drop:
                     continue
                 chunks.append(encode_record(RECORD_FORMAT, position_mm=fk.sensor_positions_mm[k, s],
-                                            quaternion_wxyz=fk.sensor_quaternions_wxyz[k, s], port=p))
+                                            quaternion_wxyz=fk.sensor_quaternions_wxyz[k, s], port=p,
+                                            quaternion_convention=QUATERNION_CONVENTION))
             if k + 1 == n or host[k + 1] != host[k]:
                 reads.append(TrackerRead(us.unit, int(host[k]), b"".join(chunks)))
                 chunks = []

@@ -16,6 +16,7 @@ from typing import Any
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.service.config import Config
+from bighand_capture.service.conventions import resolve_conventions
 from bighand_capture.service.daemon import Service
 from bighand_capture.service.devices import DepthSource, TrackerSource
 from bighand_capture.service.mock import MockWorld
@@ -72,7 +73,8 @@ def build_devices(config: Config, *, pace: str | None = None, loop: bool | None 
         mk = config.devices.mock
         assert mk.session is not None
         world = MockWorld(mk.session, pace=pace or mk.pace, loop=mk.loop if loop is None else loop)
-        trackers = [world.tracker(u, fmt, unit_ports(config, u), config.tracker.records_per_s)
+        trackers = [world.tracker(u, fmt, unit_ports(config, u), config.tracker.records_per_s,
+                                  resolve_conventions(config, world.session_metadata, u))
                     for u in range(len(config.tracker.units))]
         return trackers, world.camera(float(config.camera.fps)), world
     from bighand_capture.service.hardware import build_hardware_devices
@@ -110,10 +112,14 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
     clock_ns = world.now_ns if world is not None else time.monotonic_ns
     processor = FrameProcessor(processor_settings(config), shape, calibration)
     rc = config.recording
-    devices_info: dict[str, str] = {}
-    for src in [*trackers, camera]:
-        for k, v in src.info().items():
-            devices_info[f"{src.name}.{k}"] = str(v)
+
+    def devices_info() -> dict[str, str]:
+        """What the devices say about themselves now (a real unit's self-test finishes after start-up)."""
+        out: dict[str, str] = {}
+        for src in [*trackers, camera]:
+            for k, v in src.info().items():
+                out[f"{src.name}.{k}"] = str(v)
+        return out
 
     # The attachments are the files the pipeline actually runs with, read once now (next to when the caller
     # loaded ``shape``/``calibration``), not re-read at each record start: an edited hand file or config that
@@ -132,7 +138,7 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
             session, compression=rc.compression, rotate_duration_s=rc.rotate_duration_s,
             rotate_size_mb=rc.rotate_size_mb, min_free_disk_mb=rc.min_free_disk_mb,
             fsync_interval_s=rc.fsync_interval_s, queue_capacity=config.queues.writer_messages,
-            calibration=processor.calibration, attachments=attachments, devices=devices_info, config=config.to_dict(),
+            calibration=processor.calibration, attachments=attachments, devices=devices_info(), config=config.to_dict(),
             clock_ns=clock_ns, disk_free_bytes=disk_free_bytes, open_file=open_file,
             realtime_offset_ns=None if world is None or world.pace == "realtime" else time.time_ns() - clock_ns(),
         )

@@ -17,6 +17,7 @@ not against real hardware (none on this machine). The camera side is the drivers
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import threading
 from typing import TYPE_CHECKING, Any
@@ -86,6 +87,7 @@ class HardwareTrackerSource(TrackerSource):
         self._next_unit = 0
         # per unit: the driver flags applied to the decoder (every port; none kept: all NONE, as a fresh decoder)
         self._health: dict[int, dict[int, SensorFlags]] = {}
+        self._settled: set[int] = set()  # units whose decoder reads the conventions the driver found
         self.max_pending_reads = 100_000  # per unit, ~70 s of USB reads at 1440/s; beyond: dropped, counted
         self.reads_dropped = 0
         self._make_decoders()
@@ -94,8 +96,14 @@ class HardwareTrackerSource(TrackerSource):
         from bighand_capture.service.factory import unit_ports
         from drivers.trakstar.decoder import RecordDecoder
 
+        from bighand_capture.service.conventions import pinned_conventions
+        from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
+
+        q, m = pinned_conventions(self.config)  # "auto": the driver's self-test settles it at the first read
         for u in range(len(self.config.tracker.units)):
-            self._decoders[u] = RecordDecoder(self.fmt, unit=u, group_mode=True, ports=unit_ports(self.config, u))
+            self._decoders[u] = RecordDecoder(self.fmt, unit=u, group_mode=True, ports=unit_ports(self.config, u),
+                                              quaternion_convention=q or DEFAULT_QUATERNION_CONVENTION,
+                                              matrix_convention=m or DEFAULT_MATRIX_CONVENTION)
             self._taps[u] = collections.deque()
             self._sent[u] = []
             self._tails[u] = b""
@@ -131,9 +139,26 @@ class HardwareTrackerSource(TrackerSource):
         except Exception as exc:  # configuration refused by the unit, etc.: say which device
             raise DeviceError(f"tracker: {exc}") from exc
 
+    def _conventions_of(self, unit: int) -> tuple[Any, Any] | None:
+        """The conventions the driver configured ``unit`` with (after its self-test), once connected."""
+        unit_stats = getattr(self._tracker, "unit_stats", None)  # test doubles of the driver may have none
+        stats = unit_stats() if unit_stats is not None else []
+        cfg = stats[unit].config if unit < len(stats) else None
+        return (cfg.quaternion_convention, cfg.matrix_convention) if cfg is not None else None
+
     def _decode(self, unit: int, host_ns: int, data: bytes,
                 sent: list[tuple[int, bytes]]) -> TrackerChunk:
         dec = self._decoders[unit]
+        if unit not in self._settled:  # the first read of the stream: read the words as the unit was set up
+            conventions = self._conventions_of(unit)
+            if conventions is not None:
+                self._settled.add(unit)
+                if conventions != (dec.quaternion_convention, dec.matrix_convention) and not dec.records:
+                    from drivers.trakstar.decoder import RecordDecoder
+
+                    dec = self._decoders[unit] = RecordDecoder(
+                        self.fmt, unit=unit, group_mode=True, ports=dec.ports,
+                        quaternion_convention=conventions[0], matrix_convention=conventions[1])
         changed = self._apply_health(unit, dec)
         before = self._tails[unit]
         held = dec.pending_bytes  # held back before this chunk: a suffix of what it was fed
@@ -248,16 +273,28 @@ class HardwareTrackerSource(TrackerSource):
             out[f"unit{i}_phase_errors"] = self._decoders[i].phase_errors if i in self._decoders else st.phase_errors
             out[f"unit{i}_reconnects"] = st.reconnects
             out[f"unit{i}_gaps"] = st.gaps
+            out[f"unit{i}_selftest"] = ("pending" if st.selftest is None else "ok" if st.selftest.ok else "problems")
+            if st.config is not None:
+                out[f"unit{i}_quaternion_convention"] = st.config.quaternion_convention.value
+                out[f"unit{i}_matrix_convention"] = st.config.matrix_convention.value
+            out[f"unit{i}_conventions_unknown"] = st.conventions_unknown
         out["overflow_records"] = self._tracker.overflow_records
         out["raw_reads_dropped"] = self.reads_dropped
         return out
 
     def info(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name}
+        for u, dec in self._decoders.items():  # how the stream is read (replay reads it the same way)
+            d[f"unit{u}.quaternion_convention"] = dec.quaternion_convention.value
+            d[f"unit{u}.matrix_convention"] = dec.matrix_convention.value
         if self._tracker is not None:
             for i, st in enumerate(self._tracker.unit_stats()):
                 if st.identity is not None:
                     d[f"unit{i}"] = st.identity.to_json()
+                if st.config is not None:
+                    d[f"unit{i}.mode"] = st.config.mode
+                if st.selftest is not None:
+                    d[f"unit{i}.selftest"] = json.dumps(st.selftest.to_json(), sort_keys=True)
         return d
 
 
@@ -268,7 +305,11 @@ def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) ->
     from drivers.trakstar.unit import UnitConfig
     from drivers.trakstar.usb_transport import UsbTransport
 
+    from bighand_capture.service.conventions import pinned_conventions
+    from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
+
     cfg = config
+    pinned_q, pinned_m = pinned_conventions(cfg)
     specs = []
     for i, u in enumerate(cfg.tracker.units):
         ports = tuple(sorted(m.port for m in cfg.tracker.sensors.values() if m.unit == i))
@@ -278,8 +319,12 @@ def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) ->
         else:
             def opener(port: str | None = u.port, baud: int = u.baudrate) -> Any:
                 return SerialTransport(port or "", baud)
-        specs.append(UnitSpec(open_transport=opener, name=f"unit{i}",
-                              config=UnitConfig(rate_hz=cfg.tracker.measurement_rate_hz, fmt=fmt, ports=ports)))
+        unit_config = UnitConfig(rate_hz=cfg.tracker.measurement_rate_hz, fmt=fmt, ports=ports,
+                                 quaternion_convention=pinned_q or DEFAULT_QUATERNION_CONVENTION,
+                                 matrix_convention=pinned_m or DEFAULT_MATRIX_CONVENTION)
+        specs.append(UnitSpec(open_transport=opener, name=f"unit{i}", config=unit_config,
+                              selftest=cfg.tracker.selftest, selftest_stream_s=cfg.tracker.selftest_stream_s,
+                              auto_quaternion=pinned_q is None, auto_matrix=pinned_m is None))
     return specs
 
 

@@ -55,7 +55,14 @@ from bighand_capture.service.devices import (
 )
 from drivers.depth.frame import DepthFrame, FrameFlags
 from drivers.trakstar.decoder import RecordDecoder
-from drivers.trakstar.types import RecordFormat, SensorFlags
+from drivers.trakstar.types import (
+    DEFAULT_MATRIX_CONVENTION,
+    DEFAULT_QUATERNION_CONVENTION,
+    MatrixConvention,
+    QuaternionConvention,
+    RecordFormat,
+    SensorFlags,
+)
 
 log = logging.getLogger(__name__)
 
@@ -134,6 +141,7 @@ class MockWorld:
         # number of each device's own periods, metadata "config.mock.loop.*"); for any other recording
         # every device shifts by the span plus a margin and the clock models see one jump per loop.
         meta = reader.metadata.get("session", {})
+        self.session_metadata: dict[str, str] = dict(meta)  # what the session says it was made with
         default = float(span + 50_000_000)
         self.shift_ns = {name: float(meta.get(f"config.mock.loop.{name}.shift_ns", default)) for name in count}
         self.camera_device_shift_ns = float(meta.get("config.mock.loop.camera.device_shift_ns", self.shift_ns.get("camera", default)))
@@ -144,13 +152,16 @@ class MockWorld:
 
     # -- devices ------------------------------------------------------------------------------------------
 
-    def tracker(self, unit: int, fmt: RecordFormat, ports: tuple[int, ...], expected_hz: float) -> MockTrackerSource:
-        """The mock source of tracker unit ``unit`` (decoding with ``fmt`` in group mode over ``ports``)."""
+    def tracker(self, unit: int, fmt: RecordFormat, ports: tuple[int, ...], expected_hz: float,
+                conventions: tuple[QuaternionConvention, MatrixConvention] | None = None) -> MockTrackerSource:
+        """The mock source of tracker unit ``unit`` (decoding with ``fmt`` in group mode over ``ports``).
+
+        ``conventions``: how to read its orientation words (None: the driver's defaults)."""
         name = f"tracker{unit}"
         if name not in self.device_names:
             raise ValueError(f"mock session {self.path} has no raw channel for unit {unit}")
         dev = self._devices.setdefault(name, _Device(name))
-        return MockTrackerSource(self, dev, unit, fmt, ports, expected_hz)
+        return MockTrackerSource(self, dev, unit, fmt, ports, expected_hz, conventions)
 
     def camera(self, expected_hz: float = 60.0) -> MockDepthSource:
         if "camera" not in self.device_names:
@@ -279,7 +290,7 @@ class MockTrackerSource(TrackerSource):
     """One tracker unit of a MockWorld: recorded reads through the driver's decoder."""
 
     def __init__(self, world: MockWorld, dev: _Device, unit: int, fmt: RecordFormat, ports: tuple[int, ...],
-                 expected_hz: float) -> None:
+                 expected_hz: float, conventions: tuple[QuaternionConvention, MatrixConvention] | None = None) -> None:
         self.world = world
         self.dev = dev
         self.unit = unit
@@ -289,7 +300,10 @@ class MockTrackerSource(TrackerSource):
         self.sensor_count = len(self.ports)
         self.expected_hz = expected_hz
         # group mode: how a multi-sensor unit streams (one address byte per record)
-        self.decoder = RecordDecoder(fmt, unit=unit, group_mode=True, ports=self.ports)
+        q, m = conventions or (DEFAULT_QUATERNION_CONVENTION, DEFAULT_MATRIX_CONVENTION)
+        self.conventions = (q, m)
+        self.decoder = RecordDecoder(fmt, unit=unit, group_mode=True, ports=self.ports, quaternion_convention=q,
+                                     matrix_convention=m)
         self._flags: dict[int, SensorFlags] = {}
         self._announce = False  # after a rebase: the next chunk carries the flags in force (see read)
         self._unplugged = False
@@ -375,7 +389,8 @@ class MockTrackerSource(TrackerSource):
         return {"records_lost": st["records_lost"], "phase_errors": st["phase_errors"]}
 
     def info(self) -> dict[str, Any]:
-        return {"name": self.name, "model": "mock trakSTAR (recorded session)", "session": str(self.world.path)}
+        return {"name": self.name, "model": "mock trakSTAR (recorded session)", "session": str(self.world.path),
+                "quaternion_convention": self.conventions[0].value, "matrix_convention": self.conventions[1].value}
 
 
 def _with_flag(r: Any, flag: SensorFlags) -> Any:

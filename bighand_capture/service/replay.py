@@ -38,12 +38,13 @@ from bighand_capture.recording.reader import (
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 from bighand_capture.service.config import Config, load_config, parse_config
 from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.service.conventions import resolve_conventions
 from bighand_capture.service.factory import processor_settings, unit_ports
 from bighand_capture.service.merge import ArrivalMerger
 from bighand_capture.service.processing import FrameProcessor, FrameResult, SampleBatch
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.decoder import RecordDecoder
-from drivers.trakstar.types import RecordFormat, SensorFlags
+from drivers.trakstar.types import MatrixConvention, QuaternionConvention, RecordFormat, SensorFlags
 
 log = logging.getLogger(__name__)
 
@@ -217,8 +218,12 @@ def _attachment_or_file(reader: RecordingReader, name: str, override: Path | Non
 
 def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: Path | None = None,
                      calibration: Path | None = None, sync_mode: str | None = None, config: Path | None = None,
-                     compression: str = "lz4") -> ReplayResult:
-    """Re-run decode, timing, sync and IK on ``input_path``'s raw channels; write ``output_path``."""
+                     compression: str = "lz4", quaternion_convention: str | None = None,
+                     matrix_convention: str | None = None) -> ReplayResult:
+    """Re-run decode, timing, sync and IK on ``input_path``'s raw channels; write ``output_path``.
+
+    ``quaternion_convention`` / ``matrix_convention`` override how the units' orientation words are read
+    (a file recorded before the conventions were settled: re-annotate it with the right one)."""
     inp = Path(input_path)
     out = Path(output_path)
     if out.resolve() == inp.resolve():
@@ -240,13 +245,22 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
     processor = FrameProcessor(settings, shape, calib)
     fmt = RecordFormat[cfg.tracker.record_format]
     n_units = len(cfg.tracker.units)
-    decoders = {u: RecordDecoder(fmt, unit=u, group_mode=True, ports=unit_ports(cfg, u)) for u in range(n_units)}
     meta = reader.metadata.get("session", {})
+    conventions = {}
+    for u in range(n_units):
+        q, m = resolve_conventions(cfg, meta, u)
+        conventions[u] = (QuaternionConvention(quaternion_convention) if quaternion_convention else q,
+                          MatrixConvention(matrix_convention) if matrix_convention else m)
+    decoders = {u: RecordDecoder(fmt, unit=u, group_mode=True, ports=unit_ports(cfg, u),
+                                 quaternion_convention=conventions[u][0], matrix_convention=conventions[u][1])
+                for u in range(n_units)}
     offset = int(meta.get("realtime_offset_ns", "0") or 0)
     writer = _PassthroughWriter(
         WriterConfig(path=out, chunk_compression=compression, min_free_bytes=0, queue_max_items=1 << 20),
         SessionInfo(realtime_offset_ns=offset, subject=meta.get("subject", ""), session=meta.get("session", ""),
                     mode=meta.get("mode", ""), software_version=__version__,
+                    devices={f"tracker.unit{u}.{name}": c.value for u, (q, m) in conventions.items()
+                             for name, c in (("quaternion_convention", q), ("matrix_convention", m))},
                     config={"replay.source": str(inp), "replay.sync_mode": settings.sync_mode,
                             "replay.hand": str(hand or "attachment"), "replay.calibration": str(calibration or "attachment")},
                     attachments=[("hand.toml", "application/toml", shape.to_toml().encode()),

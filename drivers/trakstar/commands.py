@@ -46,11 +46,13 @@ __all__ = [
     "encode_model_id",
     "encode_range_in",
     "encode_rate_hz",
+    "encode_revision",
     "encode_serial_number",
     "encode_status_word",
     "encode_word",
     "examine",
     "fbb_auto_config",
+    "next_transmitter",
     "parse_error_code",
     "parse_expanded_error_code",
     "parse_fbb_status",
@@ -71,6 +73,7 @@ __all__ = [
     "set_button_mode",
     "set_group_mode",
     "set_hemisphere",
+    "set_hemisphere_value",
     "set_range_in",
     "set_rate_hz",
     "sleep",
@@ -93,7 +96,7 @@ class Command(enum.IntEnum):
 
     POINT = 0x42  # 'B': one record per addressed sensor (in group mode: one per attached sensor)
     STREAM = 0x40  # '@': continuous records until stopped
-    STOP_STREAM = 0x3F  # '?': ends a stream (seen in trakSTAR USB traces; the Flock manual uses POINT 'B')
+    STOP_STREAM = 0x3F  # '?': STREAM STOP (Flock guide p.102; also in henrykrumb/atc3dg-linux's USB traces)
     RUN = 0x46  # 'F': leave SLEEP, start measuring
     SLEEP = 0x47  # 'G': transmitter off
     RESET = 0x62  # 'b': reset the unit (trakSTAR; the Flock uses RTS or FBB RESET '/')
@@ -103,6 +106,8 @@ class Command(enum.IntEnum):
     BUTTON_MODE = 0x4D  # 'M' + 1 byte (0 off, 1 append button byte)
     BUTTON_READ = 0x4E  # 'N': one button byte
     FBB_RESET = 0x2F  # '/'
+    NEXT_TRANSMITTER = 0x30  # '0' + 1 byte: select transmitter (flock.h FB_NEXT_TRANSMITTER; 0x00 on, 0xFF off
+    # in henrykrumb/atc3dg-linux, "extracted from USB sniffing records")
     XOFF = 0x13
     XON = 0x11
     # output formats (same values as RecordFormat)
@@ -122,9 +127,9 @@ class Param(enum.IntEnum):
     """EXAMINE/CHANGE VALUE parameter numbers (Flock of Birds numbering)."""
 
     STATUS = 0x00  # 2 bytes: StatusWord
-    REVISION = 0x01  # 2 bytes: software revision (minor, major)
+    REVISION = 0x01  # 2 bytes: software revision, INT (major) first, FRA (minor) second
     CRYSTAL_SPEED = 0x02  # 2 bytes: MHz
-    POSITION_SCALING = 0x03  # 2 bytes: 0 = 36 in, 1 = 72 in
+    POSITION_SCALING = 0x03  # 2 bytes: 0 = 36 in, 1 = 72 in (144 in: the extended-range transmitter)
     FILTER = 0x04  # 2 bytes: filter on/off bits
     ALPHA_MIN = 0x05  # 14 bytes: 7 words
     RATE_COUNT = 0x06  # 2 bytes
@@ -137,7 +142,7 @@ class Param(enum.IntEnum):
     ALPHA_MAX = 0x0D  # 14 bytes
     SUDDEN_OUTPUT_CHANGE = 0x0E  # 1 byte
     MODEL_ID = 0x0F  # 10 ASCII bytes, space padded
-    EXPANDED_ERROR_CODE = 0x10  # 2 bytes: error code, FBB address of the reporting device
+    EXPANDED_ERROR_CODE = 0x10  # 2 bytes: error code, expanded byte (an address only for error 13)
     REFERENCE_FRAME = 0x11  # 1 byte
     TRANSMITTER_MODE = 0x12  # 1 byte
     FBB_ADDRESS_MODE = 0x13  # 1 byte: 0 normal, 1 expanded, 3 super-expanded
@@ -152,7 +157,7 @@ class Param(enum.IntEnum):
     FBB_HOST_DELAY = 0x20  # 2 bytes
     GROUP_MODE = 0x23  # 1 byte: 1 = one address byte appended to every record
     FBB_STATUS = 0x24  # 14 bytes in normal addressing: one FbbDeviceStatus byte per FBB address
-    FBB_AUTO_CONFIG = 0x32  # change: 1 byte (number of sensors); examine: 5 bytes (unverified)
+    FBB_AUTO_CONFIG = 0x32  # change: 1 byte (trakSTAR code sends 1 or 0); examine: 5 bytes
 
 
 RESPONSE_SIZES: dict[int, int] = {
@@ -327,11 +332,46 @@ def set_range_in(range_in: int, port: int | None = None) -> bytes:
     return change(Param.POSITION_SCALING, encode_range_in(range_in), port)
 
 
-def fbb_auto_config(n_sensors: int) -> bytes:
-    """CHANGE VALUE FBB auto-config: configure one transmitter with ``n_sensors`` sensors (1..14)."""
-    if not 1 <= n_sensors <= MAX_PORTS:
-        raise ValueError(f"FBB auto-config needs 1..{MAX_PORTS} sensors, got {n_sensors}")
-    return change(Param.FBB_AUTO_CONFIG, bytes((n_sensors,)))
+FBB_AUTO_CONFIG_WAIT_S = 0.7
+"""How long to wait before and after FBB auto-config: the Flock guide (p.130) says "you must wait at least
+600 milliseconds" (ChristophJud/ATC3DGTracker: ``usleep( 600000 ); // delay 600 ms after
+auto-configuration``; henrykrumb/atc3dg-linux: ``atc_autoconfig(0); atc_sleep(600);``); 100 ms more
+covers the time the command spends on its way (the wait starts when the host has written it)."""
+
+DEFAULT_FBB_AUTO_CONFIG_VALUE = 1
+"""The data byte of FBB auto-config. The Flock guide (p.130) says it is "the number of Bird electronic
+units"; a trakSTAR is one unit, and ChristophJud/ATC3DGTracker and aforren1/toon send 1
+(henrykrumb/atc3dg-linux sends 0). No public source sends the sensor count."""
+
+
+def fbb_auto_config(value: int = DEFAULT_FBB_AUTO_CONFIG_VALUE) -> bytes:
+    """CHANGE VALUE FBB auto-config with data byte ``value`` (0..14; see DEFAULT_FBB_AUTO_CONFIG_VALUE).
+
+    The unit forgets its per-port set-up (flock.c's fbFBBAutoConfig resets its cached formats), so send
+    it before the output formats, and wait FBB_AUTO_CONFIG_WAIT_S before and after it.
+    """
+    if not 0 <= value <= MAX_PORTS:
+        raise ValueError(f"FBB auto-config takes a data byte of 0..{MAX_PORTS}, got {value}")
+    return change(Param.FBB_AUTO_CONFIG, bytes((value,)))
+
+
+def next_transmitter(transmitter: int = 0) -> bytes:
+    """NEXT TRANSMITTER 0x30 + id: 0x00 switches transmitter 0 on, 0xFF off (atc3dg-linux's USB traces).
+
+    atc3dg-linux waits up to 7 s after it (``atc_select_tx(int tx, int delay=7000)``).
+    """
+    if not 0 <= transmitter <= 0xFF:
+        raise ValueError(f"transmitter id must be 0..255 (0xFF = off), got {transmitter}")
+    return bytes((Command.NEXT_TRANSMITTER, transmitter))
+
+
+def set_hemisphere_value(hemisphere: Hemisphere, port: int | None = None) -> bytes:
+    """CHANGE VALUE 0x16 hemisphere: unlike the 'L' command, a value set this way can be EXAMINEd.
+
+    Flock guide p.123, note 3: such values "can only be EXAMINED with this command if they were
+    previously CHANGED by this command".
+    """
+    return change(Param.HEMISPHERE, struct.pack("<H", Hemisphere(hemisphere)), port)
 
 
 def response_size(param: int | Param) -> int:
@@ -504,6 +544,12 @@ def encode_model_id(model: str) -> bytes:
     return raw.ljust(10, b" ")
 
 
+RANGES_IN = (36, 72, 144)
+"""Full-scale position ranges in inch: scaling 0 -> 36, 1 -> 72 (Flock guide p.113); 144 is the
+extended-range transmitter's (guide p.88, "(signed int * 144) / 32768"; ATC3DG MAXIMUM_RANGE; pytrak:
+"valid values (in inches): 36.0, 72.0, 144.0"), selected by the transmitter, not by a scaling code."""
+
+
 def parse_range_in(data: bytes) -> int:
     """Decode EXAMINE 0x03: full-scale position range in inch (0 -> 36, 1 -> 72)."""
     value = parse_word(_check(data, Param.POSITION_SCALING))
@@ -513,9 +559,10 @@ def parse_range_in(data: bytes) -> int:
 
 
 def encode_range_in(range_in: int) -> bytes:
-    """The 2 bytes of position scaling for a 36 or 72 inch range."""
+    """The 2 bytes of position scaling for a 36 or 72 inch range (144 in has no scaling code)."""
     if range_in not in (36, 72):
-        raise ValueError(f"position range must be 36 or 72 inch, got {range_in}")
+        raise ValueError(f"position scaling selects 36 or 72 inch, got {range_in}"
+                         + (" (144 in comes with the extended-range transmitter)" if range_in == 144 else ""))
     return encode_word(1 if range_in == 72 else 0)
 
 
@@ -524,10 +571,19 @@ def parse_error_code(data: bytes) -> int:
     return _check(data, Param.ERROR_CODE)[0]
 
 
-def parse_expanded_error_code(data: bytes) -> tuple[int, int]:
-    """Decode EXAMINE 0x10: (error code, FBB address of the device that reported it; 0 = the unit)."""
+ERROR_NO_FBB_RESPONSE = 13
+
+
+def parse_expanded_error_code(data: bytes) -> tuple[int, int | None]:
+    """Decode EXAMINE 0x10: (error code, FBB address of the slave that did not respond, or None).
+
+    Flock guide p.121: "Expanded error information is only useful when the first byte, the error code,
+    is 13 ... least significant 4 bits of the second byte contain the address ... of the Slave which did
+    not respond"; the remaining bits are factory diagnostics. So the address is read for code 13 only.
+    """
     raw = _check(data, Param.EXPANDED_ERROR_CODE)
-    return raw[0], raw[1]
+    code = raw[0]
+    return code, (raw[1] & 0x0F) if code == ERROR_NO_FBB_RESPONSE else None
 
 
 def parse_serial_number(data: bytes) -> int:
@@ -560,18 +616,30 @@ def parse_hemisphere(data: bytes) -> Hemisphere:
 
 
 def parse_revision(data: bytes) -> tuple[int, int]:
-    """Decode EXAMINE 0x01: (major, minor) software revision (flock.c reads major in the second byte)."""
+    """Decode EXAMINE 0x01: (major, minor) software revision.
+
+    Flock guide p.112: "The value of the most significant byte returned is FRA. The value of the least
+    significant byte returned is INT", and the least significant byte comes first; IGSTK's
+    igstkFlockOfBirdsCommandInterpreter swaps the word's bytes to compare with ``(3 << 8) + 33``. So the
+    major number (INT) is the first byte.
+    """
     raw = _check(data, Param.REVISION)
-    return raw[1], raw[0]
+    return raw[0], raw[1]
+
+
+def encode_revision(major: int, minor: int) -> bytes:
+    """The 2 answer bytes of a software revision (INT first, FRA second)."""
+    return bytes((major, minor))
 
 
 @dataclass(frozen=True, slots=True)
 class FbbDeviceStatus:
     """One byte of EXAMINE 0x24 (FBB system status), for one FBB address (= sensor port + 1).
 
-    Bit layout from flock.h: 0x80 accessible, 0x40 running, 0x20 sensor present, 0x10 extended-range
-    transmitter, 0x01-0x08 transmitter numbers. On a trakSTAR this is the driver's way to detect which
-    sensor ports have a sensor plugged in ("sensor present"); unverified on hardware.
+    Bit layout of the Flock guide p.129: 0x80 accessible, 0x40 running, 0x20 "device has a sensor",
+    0x10 "transmitter is an ERT" (a type flag, not presence), 0x01-0x08 transmitter present. Unverified
+    on a trakSTAR: public trakSTAR drivers detect presence by serial numbers (EXAMINE 0x1A/0x1B), and so
+    does ``TrakstarUnit``; this is the second opinion.
     """
 
     address: int
@@ -595,7 +663,11 @@ class FbbDeviceStatus:
 
     @property
     def transmitter_attached(self) -> bool:
-        return bool(self.raw & 0x1F)
+        return bool(self.raw & 0x0F)
+
+    @property
+    def extended_range_transmitter(self) -> bool:
+        return bool(self.raw & 0x10)
 
 
 def parse_fbb_status(data: bytes) -> list[FbbDeviceStatus]:

@@ -8,17 +8,20 @@ button as ``byte >> 4``) and, in group mode, one address byte (FBB address = sen
 order is the one flock.c's ``fbGetBird`` reads. Scaling: position = word x R/32768 inch (R = 36 or 72),
 angles = word x 180/32768 deg (azimuth, elevation, roll), matrix and quaternion elements = word/32768.
 
-Orientation conventions (the decoder and the emulator share them; verified against the public Flock
-library flock.c, whose ``fbMatrixFromAngles`` builds the same matrix from the angles and whose
-``fbGetMatrix`` reads the 9 matrix words in the same order; NOT verified on a trakSTAR):
+Orientation conventions (sources in ``docs/HARDWARE.md`` and the enums' docstrings):
 
-- azimuth A, elevation E, roll R are Z-Y-X Euler angles: the sensor's orientation in the transmitter
-  frame is ``Rot = Rz(A) @ Ry(E) @ Rx(R)`` (maps sensor-frame vectors to transmitter-frame vectors).
-- the MATRIX words are the Flock "M" matrix sent column by column, M = Rot^T; so the 9 words in wire
-  order are ``Rot`` row-major (r00 r01 r02 r10 ... r22), exactly :attr:`TrackerRecord.matrix`.
-- QUATERNION words are q0..q3 = w, x, y, z, taken as the Hamilton quaternion of ``Rot``. The sign
-  convention of the vector part relative to the Flock manual is *unverified*: if hardware shows the
-  conjugate, flip it in ``_make_orientation_decoder`` and in :func:`quantize_words` together.
+- azimuth A, elevation E, roll R are Z-Y-X Euler angles (Flock guide p.62: "rotations about the Z, Y,
+  and X axes"; p.63: "(signed int * 180) / 32768"): the sensor's orientation in the transmitter frame is
+  ``Rot = Rz(A) @ Ry(E) @ Rx(R)`` (maps sensor-frame vectors to transmitter-frame vectors; guide
+  p.77-78's M row 1 "COS(E)*COS(A) COS(E)*SIN(A) -SIN(E)" is the first row of Rot^T). Fully documented.
+- MATRIX words: ``MatrixConvention.MANUAL`` (default) reads them as the guide's M = Rot^T sent column by
+  column (p.78), so the 9 words in wire order are ``Rot`` row-major; ``TRANSPOSED`` reads them as Rot
+  column-major. Either way :attr:`TrackerRecord.matrix` is Rot row-major.
+- QUATERNION words are q0..q3 = w, x, y, z (guide p.92: "q 0 is the scaler component");
+  ``QuaternionConvention.CONJUGATE`` (default, the trakSTAR-family record: NDI, IGSTK, trakstar_ros)
+  reads them as conj(q(Rot)), ``HAMILTON`` as q(Rot). :attr:`TrackerRecord.quaternion_wxyz` is q(Rot).
+- the encoder takes the same two conventions, so the emulator can model every variant; the
+  first-contact self-test (``drivers.trakstar.selftest``) tells which one a unit uses.
 - every quaternion leaving the decoder is unit length and canonical (w >= 0); quaternions from angles
   use exact half-angle tables, from a matrix Shepperd's method, from quaternion words a
   normalisation.
@@ -47,7 +50,15 @@ import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
-from drivers.trakstar.types import RecordFormat, SensorFlags, TrackerRecord
+from drivers.trakstar.types import (
+    DEFAULT_MATRIX_CONVENTION,
+    DEFAULT_QUATERNION_CONVENTION,
+    MatrixConvention,
+    QuaternionConvention,
+    RecordFormat,
+    SensorFlags,
+    TrackerRecord,
+)
 
 __all__ = [
     "FORMAT_WORDS",
@@ -213,11 +224,14 @@ def quantize_words(
     matrix: Sequence[float] | None = None,
     quaternion_wxyz: Sequence[float] | None = None,
     range_in: int = 36,
+    quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION,
+    matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION,
 ) -> list[int]:
     """The int16 words of one record of ``fmt`` (values rounded to the 14-bit grid, saturated).
 
-    Orientation may be given as angles, matrix or quaternion; what the format needs is derived from
-    what is given (angles are preferred as the source, like the device's own Euler output).
+    Orientation may be given as angles, matrix (Rot row-major) or quaternion (q(Rot)); what the format
+    needs is derived from what is given (angles are preferred as the source, like the device's own Euler
+    output) and written in the given conventions (see the module docstring).
     """
     layout = _LAYOUTS[fmt]
     words = [0] * layout.words
@@ -244,6 +258,8 @@ def quantize_words(
             matrix = (
                 matrix_from_angles_deg(*angles_deg) if angles_deg is not None else _matrix_from_quaternion(quaternion_wxyz)  # type: ignore[arg-type]
             )
+        if matrix_convention is MatrixConvention.TRANSPOSED:
+            matrix = tuple(matrix[3 * (i % 3) + i // 3] for i in range(9))
         for i in range(9):
             words[layout.matrix + i] = _quantize(float(matrix[i]), _UNIT_PER_WORD)
     if layout.quaternion is not None:
@@ -251,6 +267,9 @@ def quantize_words(
             quaternion_wxyz = (
                 quaternion_from_angles_deg(*angles_deg) if angles_deg is not None else quaternion_from_matrix(matrix)  # type: ignore[arg-type]
             )
+        if quaternion_convention is QuaternionConvention.CONJUGATE:
+            w, x, y, z = quaternion_wxyz
+            quaternion_wxyz = (w, -x, -y, -z)
         for i in range(4):
             words[layout.quaternion + i] = _quantize(float(quaternion_wxyz[i]), _UNIT_PER_WORD)
     return words
@@ -293,6 +312,8 @@ def encode_record(
     range_in: int = 36,
     button: int | None = None,
     port: int | None = None,
+    quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION,
+    matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION,
 ) -> bytes:
     """Wire bytes of one record; ``port`` given (0-based) appends the group-mode address byte port + 1."""
     words = quantize_words(
@@ -302,6 +323,8 @@ def encode_record(
         matrix=matrix,
         quaternion_wxyz=quaternion_wxyz,
         range_in=range_in,
+        quaternion_convention=quaternion_convention,
+        matrix_convention=matrix_convention,
     )
     return pack_words(words, button=button, group_address=None if port is None else port + 1)
 
@@ -410,7 +433,13 @@ def _half_angle_tables() -> tuple[tuple[float, ...], tuple[float, ...]]:
     return _pair_table([math.cos(h) for h in half]), _pair_table([math.sin(h) for h in half])
 
 
-def _make_orientation_decoder(layout: _Layout):
+def _vector_sign(convention: QuaternionConvention) -> float:
+    """The factor of the quaternion words' vector part that gives q(Rot): -1 for the conjugate (exact)."""
+    return -1.0 if convention is QuaternionConvention.CONJUGATE else 1.0
+
+
+def _make_orientation_decoder(layout: _Layout, quaternion_convention: QuaternionConvention,
+                              matrix_convention: MatrixConvention):
     """A function u16-words -> (quaternion, angles, matrix) or None when the values are impossible."""
     if layout.angles is not None:
         a = layout.angles
@@ -435,9 +464,15 @@ def _make_orientation_decoder(layout: _Layout):
         mo = layout.matrix
         unit = _scaled_table(_UNIT_PER_WORD)
 
+        transposed = matrix_convention is MatrixConvention.TRANSPOSED
+
         def from_matrix(u: tuple[int, ...]):
-            m = tuple(unit[v] for v in u[mo : mo + 9])
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = m
+            if transposed:
+                r00, r10, r20, r01, r11, r21, r02, r12, r22 = (unit[v] for v in u[mo : mo + 9])
+                m = (r00, r01, r02, r10, r11, r12, r20, r21, r22)
+            else:
+                m = tuple(unit[v] for v in u[mo : mo + 9])
+                r00, r01, r02, r10, r11, r12, r20, r21, r22 = m
             for n2 in (
                 r00 * r00 + r01 * r01 + r02 * r02,
                 r10 * r10 + r11 * r11 + r12 * r12,
@@ -477,13 +512,15 @@ def _make_orientation_decoder(layout: _Layout):
         qo = layout.quaternion
         unit = _scaled_table(_UNIT_PER_WORD)
 
+        vs = _vector_sign(quaternion_convention)
+
         def from_quaternion(u: tuple[int, ...]):
             w, x, y, z = unit[u[qo]], unit[u[qo + 1]], unit[u[qo + 2]], unit[u[qo + 3]]
             n2 = w * w + x * x + y * y + z * z
             if not _NORM2_MIN <= n2 <= _NORM2_MAX:
                 return None
             n = math.sqrt(n2) if w >= 0.0 else -math.sqrt(n2)
-            return (w / n, x / n, y / n, z / n), None, None
+            return (w / n, vs * x / n, vs * y / n, vs * z / n), None, None
 
         return from_quaternion
     return None
@@ -504,11 +541,14 @@ class RecordDecoder:
     values impossible: treated as bad bytes), ``records_lost`` (estimated: whole records in discarded
     runs plus gaps in the group-mode address sequence).
 
-    Health: the wire carries no health bits; unit control reads error codes/status and calls
-    :meth:`set_port_flags` so that records of an unhealthy port leave flagged. One heuristic is built
-    in: a position of exactly (0, 0, 0) (the transmitter's centre, where no sensor can be; what the
-    emulator, and to our knowledge the unit, reports for a missing sensor or transmitter -- unverified
-    on hardware) gets ``SensorFlags.NOT_ATTACHED``.
+    Health: the wire carries no health bits; unit control reads error codes and serial numbers and
+    calls :meth:`set_port_flags` so that records of an unhealthy port leave flagged. One finding of the
+    decoder's own: a position of exactly (0, 0, 0), the transmitter's centre where no sensor can be, gets
+    ``SensorFlags.ZERO_POSE`` (no public source says what a unit sends for a missing sensor, so this is
+    not called NOT_ATTACHED; it makes unit control probe the health).
+
+    ``quaternion_convention`` / ``matrix_convention``: how the unit's orientation words relate to Rot
+    (module docstring); every record leaves in the canonical form whatever the wire's.
     """
 
     def __init__(
@@ -520,6 +560,8 @@ class RecordDecoder:
         ports: Sequence[int] = (0,),
         range_in: int = 36,
         button: bool = False,
+        quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION,
+        matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION,
     ) -> None:
         if not isinstance(fmt, RecordFormat):
             raise TypeError(f"fmt must be a RecordFormat, got {fmt!r}")
@@ -542,7 +584,9 @@ class RecordDecoder:
         self._row_pattern = b"\x01" + b"\x00" * (self._size - 1)
         self._struct = struct.Struct("<" + "H" * layout.words + ("B" if button else "") + ("B" if group_mode else ""))
         self._pos_table = _scaled_table(_position_scale_mm(range_in)) if layout.position is not None else None
-        self._orient = _make_orientation_decoder(layout)
+        self.quaternion_convention = QuaternionConvention(quaternion_convention)
+        self.matrix_convention = MatrixConvention(matrix_convention)
+        self._orient = _make_orientation_decoder(layout, self.quaternion_convention, self.matrix_convention)
         self._slot_of_addr: dict[int, int] = {port + 1: slot for slot, port in enumerate(ports)}
         self._pending = b""
         self._next_g = 0  # index (in records) of the next expected record of the unit
@@ -690,7 +734,7 @@ class RecordDecoder:
         orient = self._orient
         iter_unpack = self._struct.iter_unpack
         slot_flags = self._slot_flags
-        not_attached = SensorFlags.NOT_ATTACHED
+        not_attached = SensorFlags.ZERO_POSE
         origin = _ORIGIN
         make = new_record
         expected_addresses = self._expected_addresses
@@ -702,6 +746,7 @@ class RecordDecoder:
             self.records += k
 
         setters = _RECORD_SETTERS
+        vs = _vector_sign(self.quaternion_convention)
         if layout is _LAYOUTS[RecordFormat.POSITION_QUATERNION] and group and not button and setters is not None:
             # the production stream: POSITION/QUATERNION in group mode. Written out for speed: the 8
             # values of a record unpacked by the for statement, the record's slots set directly (as
@@ -739,7 +784,7 @@ class RecordDecoder:
                     s_counter(r, g // nports)
                     s_host(r, host_ns)
                     s_pos(r, position)
-                    s_quat(r, (w / n, x / n, y / n, z / n))
+                    s_quat(r, (w / n, vs * x / n, vs * y / n, vs * z / n))
                     s_ang(r, None)
                     s_mat(r, None)
                     s_button(r, None)
@@ -859,7 +904,7 @@ class RecordDecoder:
             if po is not None:
                 position = (ptab[u[po]], ptab[u[po + 1]], ptab[u[po + 2]])  # type: ignore[index]
                 if position == _ORIGIN:  # the transmitter's centre: no sensor can be there
-                    flags = flags | SensorFlags.NOT_ATTACHED
+                    flags = flags | SensorFlags.ZERO_POSE
             else:
                 position = None
             out.append(new_record(unit, port, counter, host_ns, position, o[0], o[1], o[2],

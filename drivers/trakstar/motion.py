@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-__all__ = ["CsvMotion", "MotionSource", "Pose", "StaticMotion", "SyntheticMotion", "load_motion"]
+__all__ = ["CsvMotion", "HeldMotion", "MotionSource", "Pose", "StaticMotion", "SyntheticMotion", "load_motion"]
 
 CSV_SENSORS = 6
 CSV_COLUMNS_PER_SENSOR = 8
@@ -145,6 +145,31 @@ class StaticMotion:
 
     def pose(self, sensor: int, t_ns: int) -> Pose:
         return self._poses[sensor]
+
+
+class HeldMotion:
+    """Another source's motion, with every sensor held still for the first ``hold_ns`` (as an operator
+    holds the sensors while the first-contact self-test runs), then moving from where it was held."""
+
+    def __init__(self, inner: MotionSource, hold_ns: int, held_at_ns: int = 1_500_000_000) -> None:
+        if hold_ns < 0:
+            raise ValueError(f"hold_ns must be >= 0, got {hold_ns}")
+        self.inner = inner
+        self.hold_ns = int(hold_ns)
+        self.held_at_ns = int(held_at_ns)  # the inner motion's time shown while held (away from its start)
+
+    @property
+    def n_sensors(self) -> int:
+        return self.inner.n_sensors
+
+    def row_index(self, t_ns: int) -> int | None:
+        return self.inner.row_index(self._inner_t(t_ns))
+
+    def _inner_t(self, t_ns: int) -> int:
+        return self.held_at_ns + max(0, t_ns - self.hold_ns)
+
+    def pose(self, sensor: int, t_ns: int) -> Pose:
+        return self.inner.pose(sensor, self._inner_t(t_ns))
 
 
 def load_motion(spec: str | Path | None, n_sensors: int = 6) -> MotionSource:

@@ -52,7 +52,8 @@ from drivers.trakstar.transport import (
     TransportError,
     TransportTimeout,
 )
-from drivers.trakstar.types import SensorFlags, TrackerRecord
+from drivers.trakstar.selftest import SelfTestReport, run_selftest
+from drivers.trakstar.types import RecordFormat, SensorFlags, TrackerRecord
 from drivers.trakstar.unit import (
     RECORDS_PER_CYCLE,
     ConfigurationError,
@@ -67,6 +68,12 @@ _log = logging.getLogger(__name__)
 
 _ZERO_POSITION = (0.0, 0.0, 0.0)
 
+FORMAT_NEEDS: dict[RecordFormat, tuple[str, ...]] = {
+    RecordFormat.MATRIX: ("matrix",), RecordFormat.POSITION_MATRIX: ("matrix",),
+    RecordFormat.QUATERNION: ("quaternion",), RecordFormat.POSITION_QUATERNION: ("quaternion",),
+}
+"""Which undocumented conventions a record format's orientation words depend on (angles: none)."""
+
 SENSOR_NAMES: tuple[str, ...] = ("S1", "S2", "S3", "S4", "S5", "S6")
 SENSOR_ROLES: dict[str, str] = {
     "S1": "thumb", "S2": "index", "S3": "middle", "S4": "ring", "S5": "little", "S6": "palm",
@@ -76,7 +83,8 @@ SENSOR_ROLES: dict[str, str] = {
 OnRaw = Callable[[int, Direction, int, bytes], None]
 """``on_raw(unit, direction, host_ns, data)``: every transport read ("in") and write ("out")."""
 
-EventKind = Literal["connected", "disconnected", "gap", "warning", "silent", "garbage", "failed", "overflow"]
+EventKind = Literal["connected", "disconnected", "gap", "warning", "silent", "garbage", "failed", "overflow",
+                    "selftest"]
 
 
 class TrackerError(TrakstarError):
@@ -122,6 +130,14 @@ class UnitSpec:
     clock_ns: ClockNs = time.monotonic_ns
     wait_s: Callable[[float], None] | None = None
     name: str = ""
+    # the first-contact self-test (drivers.trakstar.selftest) at every connect (start and replug);
+    # ``auto_conventions``: read the orientation words as it found (config.quaternion_convention and
+    # matrix_convention are then only the fallback; records are flagged CONVENTION_UNKNOWN while it
+    # could not tell and the format carries them)
+    selftest: bool = False
+    selftest_stream_s: float = 2.0
+    auto_quaternion: bool = False
+    auto_matrix: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +174,9 @@ class UnitStats:
     last_error: str | None = None
     identity: UnitIdentity | None = None
     health: UnitHealth | None = None
+    selftest: SelfTestReport | None = None  # the last first-contact self-test
+    config: UnitConfig | None = None  # as configured at the last connect (with the conventions in use)
+    conventions_unknown: bool = False  # the format's orientation words could not be read: records flagged
 
 
 def build_sensor_map(
@@ -269,6 +288,11 @@ class _UnitRunner:
         # (Tracker.wait_connected waits on it)
         self.settled = threading.Event()
 
+    @property
+    def config(self) -> UnitConfig:
+        """The configuration in effect (the spec's, with what the self-test settled)."""
+        return self.stats.config or self.spec.config
+
     # -- connection ------------------------------------------------------------------------------
 
     def connect(self) -> None:
@@ -282,10 +306,12 @@ class _UnitRunner:
         unit = TrakstarUnit(transport, unit_index=self.index, clock_ns=spec.clock_ns,
                             wait_s=spec.wait_s or time.sleep, line_bytes_per_s=spec.line_bytes_per_s)
         try:
+            config = self.run_selftest(unit) if spec.selftest else spec.config
             self.stats.identity = unit.open()
-            health = unit.configure(spec.config)
+            health = unit.configure(config)
+            self.stats.config = config
             self.apply_health(unit, health)
-            if spec.config.mode == "stream":
+            if config.mode == "stream":
                 unit.start_streaming()
         except BaseException:
             unit.close()
@@ -296,13 +322,52 @@ class _UnitRunner:
         self.discarded_at_record = self.stats.bytes_discarded
         self.last_byte_ns = spec.clock_ns()
         self.last_probe_ns = self.last_byte_ns
-        self.stats.state = "streaming" if spec.config.mode == "stream" else "polling"
+        self.stats.state = "streaming" if self.config.mode == "stream" else "polling"
+
+    def run_selftest(self, unit: TrakstarUnit) -> UnitConfig:
+        """The self-test, on the untapped transport (its reads are not the stream); the config to use.
+
+        Its report is logged and kept in the stats; where the spec asks for "auto" conventions the
+        finding is used, and a format whose words it could not settle leaves its records flagged.
+        """
+        spec = self.spec
+        probe = TrakstarUnit(unit.transport.inner if isinstance(unit.transport, TappedTransport) else unit.transport,
+                             unit_index=self.index, clock_ns=spec.clock_ns, wait_s=spec.wait_s or time.sleep,
+                             line_bytes_per_s=spec.line_bytes_per_s)
+        report = run_selftest(probe, rate_hz=spec.config.rate_hz, stream_s=spec.selftest_stream_s)
+        self.stats.selftest = report
+        kind: EventKind = "selftest" if report.ok else "warning"
+        self.tracker.emit(kind, self.index, f"unit {self.index}: " + report.to_text())
+        config = spec.config
+        fmt = FORMAT_NEEDS.get(config.fmt, ())
+        unknown = False
+        if spec.auto_quaternion:
+            if report.quaternion is not None:
+                config = replace(config, quaternion_convention=report.quaternion)
+            unknown |= "quaternion" in fmt and report.quaternion is None
+        if spec.auto_matrix:
+            if report.matrix is not None:
+                config = replace(config, matrix_convention=report.matrix)
+            unknown |= "matrix" in fmt and report.matrix is None
+        self.stats.conventions_unknown = unknown
+        if config.mode == "stream" and report.recommended_mode == "poll":
+            config = replace(config, mode="poll")
+            self.tracker.emit("warning", self.index, f"unit {self.index}: group-mode streaming does not deliver on "
+                              "this unit (self-test): polling each sensor with POINT instead")
+        if unknown:
+            self.tracker.emit("warning", self.index,
+                              f"unit {self.index}: the self-test could not settle how this unit sends "
+                              f"{config.fmt.name} orientations: its records are flagged CONVENTION_UNKNOWN and get "
+                              "no annotation (the raw bytes are recorded; replay can re-annotate them) until the "
+                              "self-test is conclusive or tracker.quaternion_convention / matrix_convention pin it")
+        return config
 
     def apply_health(self, unit: TrakstarUnit, health: UnitHealth) -> None:
         self.stats.health = health
         for problem in health.problems():
             self.tracker.emit("warning", self.index, f"unit {self.index}: {problem}")
-        self.set_port_flags({p: health.port_flags(p) for p in unit.active_ports})
+        extra = SensorFlags.CONVENTION_UNKNOWN if self.stats.conventions_unknown else SensorFlags.NONE
+        self.set_port_flags({p: health.port_flags(p) | extra for p in unit.active_ports})
 
     def set_port_flags(self, port_flags: dict[int, SensorFlags]) -> None:
         """The health flags every following record of each port leaves with (and what they imply)."""
@@ -385,7 +450,7 @@ class _UnitRunner:
                 return
             while not self.tracker.stopping.is_set():
                 try:
-                    if self.spec.config.mode == "stream":
+                    if self.config.mode == "stream":
                         self.stream_once(opts)
                     else:
                         self.poll_once(opts)
@@ -469,7 +534,7 @@ class _UnitRunner:
     def stream_gap(self, what: str) -> None:
         """A new stream begins: continue the counter across the gap, flag the next record, report."""
         now = self.spec.clock_ns()
-        cfg = self.spec.config
+        cfg = self.config
         report_period_ns = 1e9 / (RECORDS_PER_CYCLE * cfg.rate_hz)
         gap_ns = now - self.last_record_ns if self.last_record_ns is not None else 0
         # the new stream restarts its counter at 0: continue from the last one, advanced by the reports
@@ -517,16 +582,18 @@ class _UnitRunner:
             if self.bytes_since_record >= opts.garbage_limit_bytes:
                 raise GarbageError(
                     f"unit {self.index} sent {self.bytes_since_record} bytes since its last valid record "
-                    f"that decode to no valid {self.spec.config.fmt.name} record "
+                    f"that decode to no valid {self.config.fmt.name} record "
                     f"({self.stats.phase_errors} phase errors in all); wrong output format, range or baud "
                     "rate, or a faulty cable")
 
     def health_changed(self, records: list[TrackerRecord]) -> bool:
-        """True when a port's zero-pose state disagrees with its flags.
+        """True when a port's zero-pose state differs from the one the last health read saw.
 
-        Why: the wire records carry no health bits; a trakSTAR sends a zero pose for a sensor that is
-        unplugged or when the transmitter is missing (a real sensor cannot sit at the transmitter's
-        centre). Only the error code and FBB status say which, so a change triggers a health probe.
+        Why: the wire records carry no health bits, and a pose of exactly (0, 0, 0) (the transmitter's
+        centre, where no sensor can be) is what the emulator sends for a missing sensor or transmitter;
+        what a trakSTAR sends then is unpublished. Only the serial numbers and error code say what
+        happened, so a change triggers a health probe; a zero pose that outlasts a probe that found the
+        sensor attached does not trigger another (its records stay flagged ZERO_POSE by the decoder).
         """
         absent = self.absent_ports
         zero = _ZERO_POSITION
@@ -553,6 +620,9 @@ class _UnitRunner:
             self.deliver(held)
             raise TrakstarFatalError(health.error.code, health.error_address or None)
         self.apply_health(unit, health)
+        for r in held:  # the zero-pose state this probe explained
+            if r.position_mm is not None:
+                self.absent_ports[r.port] = r.position_mm == _ZERO_POSITION
         self.deliver(held)
         unit.start_streaming()
         self.stream_gap(f"stream restarted after a health probe ({reason})")
@@ -851,7 +921,7 @@ class UnitReader:
                     self._opts_by_timeout.clear()
                 opts = self._opts_by_timeout[timeout_s] = replace(self.options, read_timeout_s=timeout_s)
         try:
-            if runner.spec.config.mode == "stream":
+            if runner.config.mode == "stream":
                 runner.stream_once(opts)
             else:
                 runner.poll_once(opts)

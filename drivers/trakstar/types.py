@@ -25,8 +25,11 @@ class RecordFormat(enum.Enum):
 class SensorFlags(enum.IntFlag):
     """Health of one sensor at one record.
 
-    The low bits mirror the NDI API's per-sensor status bits (NOT_ATTACHED 0x2, SATURATED 0x4,
-    OUT_OF_MOTIONBOX 0x1000); the high bits are the driver's own findings.
+    The low bits are the ATC3DG API's per-sensor status bits, values as in its header (ATC3DG.h,
+    e.g. Fontys-engineering/smart-scan): NOT_ATTACHED 0x2, SATURATED 0x4, BAD_EEPROM 0x8, HARDWARE 0x10,
+    NON_EXISTENT 0x20, NO_TRANSMITTER_ATTACHED 0x800, OUT_OF_MOTIONBOX 0x1000. The Bird wire protocol
+    carries none of them: the driver sets them from error codes and presence reads. The high bits are
+    the driver's own findings.
     """
 
     NONE = 0
@@ -35,12 +38,15 @@ class SensorFlags(enum.IntFlag):
     SATURATED = 0x4
     BAD_EEPROM = 0x8
     HARDWARE_FAULT = 0x10
-    TRANSMITTER_NOT_ATTACHED = 0x20
+    NON_EXISTENT = 0x20  # the port does not exist on this unit
+    TRANSMITTER_NOT_ATTACHED = 0x800  # ATC3DG NO_TRANSMITTER_ATTACHED (recordings before 0.2 used 0x20)
     OUT_OF_MOTIONBOX = 0x1000
     # driver findings (not device bits)
     RECORDS_LOST_BEFORE = 0x10000  # bytes were discarded (phase error / garbage) just before this record
     AFTER_RECONNECT = 0x20000  # first record after a transport reconnect: a gap precedes it
     OVER_TEMPERATURE = 0x40000
+    ZERO_POSE = 0x80000  # position exactly (0, 0, 0): the transmitter's centre, where no sensor can be
+    CONVENTION_UNKNOWN = 0x100000  # orientation words whose convention the self-test has not settled
 
     @property
     def unhealthy(self) -> bool:
@@ -52,9 +58,49 @@ UNHEALTHY_FLAGS = (
     SensorFlags.NOT_ATTACHED
     | SensorFlags.SATURATED
     | SensorFlags.HARDWARE_FAULT
+    | SensorFlags.NON_EXISTENT
     | SensorFlags.TRANSMITTER_NOT_ATTACHED
     | SensorFlags.OUT_OF_MOTIONBOX
+    | SensorFlags.ZERO_POSE
+    | SensorFlags.CONVENTION_UNKNOWN
 )
+
+
+class QuaternionConvention(enum.Enum):
+    """How the QUATERNION words relate to the sensor's rotation Rot (sensor -> transmitter).
+
+    The Flock manual (p.92) derives them from M = Rot^T; NDI's vtkAscension3DGTracker (mfoste/NDIAPI)
+    says "the quaternion returned is the [conjugate] of the orientation returned via euler angles",
+    IGSTK's igstkAscension3DGTracker.cxx negates it and seanyun/trakstar_ros builds (-q1, -q2, -q3, q0)
+    from the raw USB wire: the public record says CONJUGATE. No trakSTAR manual settles it; the
+    first-contact self-test (``drivers.trakstar.selftest``) measures it per unit.
+    """
+
+    HAMILTON = "hamilton"  # the words are q(Rot)
+    CONJUGATE = "conjugate"  # the words are conj(q(Rot)) = q(M)
+
+
+class MatrixConvention(enum.Enum):
+    """How the 9 MATRIX words relate to Rot.
+
+    MANUAL: the Flock manual's M = Rot^T sent column by column (FOBM p.78 byte table "M(1,1) M(2,1)
+    M(3,1) M(1,2) ..."; p.140 "XS = XB + XO * M(1,1) + YO * M(2,1) + ZO * M(3,1)"), i.e. the words are
+    Rot row-major. TRANSPOSED: the words are Rot column-major (what a unit sending M row by row would
+    give). Unverified on a trakSTAR; the self-test measures it.
+    """
+
+    MANUAL = "manual"
+    TRANSPOSED = "transposed"
+
+
+DEFAULT_QUATERNION_CONVENTION = QuaternionConvention.CONJUGATE
+"""What the public record says (see ``QuaternionConvention``)."""
+
+LEGACY_QUATERNION_CONVENTION = QuaternionConvention.HAMILTON
+"""What this driver assumed before the public record was reviewed: files whose metadata names no
+convention were decoded (and, when made by the emulator, encoded) with it."""
+
+DEFAULT_MATRIX_CONVENTION = MatrixConvention.MANUAL
 
 
 @dataclass(frozen=True, slots=True)

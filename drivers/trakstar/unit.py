@@ -34,7 +34,15 @@ from drivers.trakstar.errors import (
     error_info,
 )
 from drivers.trakstar.transport import ClockNs, Transport, TransportTimeout
-from drivers.trakstar.types import RecordFormat, SensorFlags, TrackerRecord
+from drivers.trakstar.types import (
+    DEFAULT_MATRIX_CONVENTION,
+    DEFAULT_QUATERNION_CONVENTION,
+    MatrixConvention,
+    QuaternionConvention,
+    RecordFormat,
+    SensorFlags,
+    TrackerRecord,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -55,8 +63,16 @@ RECORD_SIZES: dict[RecordFormat, int] = {
 }
 """Wire bytes of one record per format, without the group-mode address byte or button byte."""
 
-RESET_SETTLE_S = 3.0
-"""How long a unit needs after RESET before it answers again (Flock guide: 'a few seconds'; unverified)."""
+RESET_SETTLE_S = 6.0
+"""How long a unit needs after RESET before it answers again: henrykrumb/atc3dg-linux resets with
+``atc_reset(700); atc_sleep(6000);`` (its ``atc_reset`` defaults to 6000 ms); flock.c waits 2 s after an
+RTS reset of the Flock."""
+
+TRANSMITTER_SELECT_WAIT_S = 7.0
+"""Longest wait for the transmitter to run after NEXT TRANSMITTER (atc3dg-linux: ``atc_select_tx(int tx,
+int delay=7000)``)."""
+
+_TRANSMITTER_POLL_S = 0.5
 
 Mode = Literal["stream", "poll"]
 _T = TypeVar("_T")
@@ -121,6 +137,9 @@ class UnitConfig:
     ports: tuple[int, ...] | None = None
     mode: Mode = "stream"
     button: bool = False
+    fbb_auto_config_value: int = commands.DEFAULT_FBB_AUTO_CONFIG_VALUE
+    quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION  # how to read the words
+    matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION
 
     def __post_init__(self) -> None:
         if not commands.MIN_RATE_HZ <= self.rate_hz <= commands.MAX_RATE_HZ:
@@ -165,8 +184,12 @@ class UnitIdentity:
 class UnitHealth:
     """Everything the unit reports about its state, decoded.
 
-    ``error`` is the pending error code's meaning (None: no error); ``error_address`` the FBB address of
-    the device that reported it (0 = the unit itself). ``ports`` holds the FBB status of each port.
+    Presence comes from serial numbers, as public trakSTAR drivers detect it (ChristophJud/ATC3DGTracker
+    ``sensorAttached``: EXAMINE 0x1A on 0xF1+port, "if( datain[0] || datain[1] ) return true";
+    ``transmitterAttached`` the same with 0x1B); the FBB status (``ports``, Flock guide p.129) is kept
+    as a second opinion, unverified on a trakSTAR. ``error_address`` is the slave address of error 13
+    only (guide p.121). ``port_status`` holds each active port's own status word (the Flock keeps one per
+    Bird; its use here, to tell which sensor a sensor condition belongs to, is unverified).
     """
 
     status: StatusWord
@@ -174,14 +197,36 @@ class UnitHealth:
     error_address: int | None
     ports: tuple[FbbDeviceStatus, ...]
     earlier_error: ErrorCodeInfo | None = None  # a warning pending from before, no longer raised
+    sensor_serials: dict[int, int] | None = None  # port -> serial number (0: no sensor); None: not read
+    transmitter_serial: int | None = None  # 0: no transmitter; None: not read
+    port_status: dict[int, StatusWord] | None = None
 
     @property
     def attached_ports(self) -> tuple[int, ...]:
+        if self.sensor_serials is not None:
+            return tuple(sorted(p for p, serial in self.sensor_serials.items() if serial))
         return tuple(p.port for p in self.ports if p.sensor_attached)
 
     @property
     def transmitter_attached(self) -> bool:
+        if self.transmitter_serial is not None:
+            return self.transmitter_serial != 0
         return any(p.transmitter_attached for p in self.ports)
+
+    @property
+    def fbb_disagrees(self) -> list[str]:
+        """Where the FBB status (second opinion) contradicts the serial numbers: one line each."""
+        if self.sensor_serials is None:
+            return []
+        fbb = {p.port for p in self.ports if p.sensor_attached}
+        serial = set(self.attached_ports)
+        out = []
+        if fbb != serial:
+            out.append(f"FBB status shows sensors on ports {sorted(fbb)}, serial numbers on {sorted(serial)}")
+        if self.transmitter_serial is not None and any(p.transmitter_attached for p in self.ports) != (
+                self.transmitter_serial != 0):
+            out.append("FBB status and the transmitter serial number disagree on the transmitter")
+        return out
 
     @property
     def flags(self) -> SensorFlags:
@@ -193,17 +238,35 @@ class UnitHealth:
             f |= SensorFlags.TRANSMITTER_NOT_ATTACHED
         return f
 
+    def _error_ports(self) -> tuple[set[int], str] | None:
+        """The ports a pending sensor condition belongs to, when the unit says which; None: all of them.
+
+        A port's own status word with its error bit set names it (unverified on a trakSTAR); error 5
+        ("sensor not connected") belongs to the ports whose sensor serial number reads 0.
+        """
+        if self.port_status is not None:
+            flagged = {p for p, sw in self.port_status.items() if sw.error}
+            if flagged and len(flagged) < len(self.port_status):
+                return flagged, "by their status words"
+        if self.error is not None and self.error.flags & SensorFlags.NOT_ATTACHED and self.sensor_serials:
+            absent = {p for p, serial in self.sensor_serials.items() if not serial}
+            if absent:
+                return absent, "by their sensor serial numbers"
+        return None
+
     def port_flags(self, port: int) -> SensorFlags:
         """Flags for one port's records.
 
-        An error code that names a sensor (FBB address = port + 1) flags that port only; one from the
-        unit itself (address 0) flags every port. A port without a sensor gets NOT_ATTACHED, a missing
-        transmitter TRANSMITTER_NOT_ATTACHED everywhere.
+        An error code flags every port of the unit (the expanded error byte names no sensor, Flock
+        guide p.121), unless the ports' own status words single out the ports it belongs to. A port
+        without a sensor gets NOT_ATTACHED, a missing transmitter TRANSMITTER_NOT_ATTACHED everywhere.
         """
         absent = SensorFlags.NOT_ATTACHED | SensorFlags.TRANSMITTER_NOT_ATTACHED
         f = SensorFlags.NONE
-        if self.error is not None and (not self.error_address or self.error_address == port + 1):
-            f |= self.error.flags & ~absent  # presence comes from the FBB status, which is current
+        if self.error is not None:
+            which = self._error_ports()
+            if which is None or port in which[0]:
+                f |= self.error.flags & ~absent  # presence comes from the serial numbers, which are current
         if not self.transmitter_attached:
             f |= SensorFlags.TRANSMITTER_NOT_ATTACHED
         if port not in self.attached_ports:
@@ -216,7 +279,9 @@ class UnitHealth:
         if self.earlier_error is not None:
             out.append(f"earlier warning {self.earlier_error.code}: {self.earlier_error.text} (cleared)")
         if self.error is not None:
-            where = f" (FBB address {self.error_address})" if self.error_address else ""
+            which = self._error_ports()
+            where = (f" (slave at FBB address {self.error_address})" if self.error_address else
+                     f" (port(s) {sorted(which[0])}, {which[1]})" if which else "")
             out.append(f"{'fatal error' if self.error.fatal else 'warning'} {self.error.code}{where}: "
                        f"{self.error.text}")
         if not self.transmitter_attached:
@@ -241,7 +306,12 @@ class UnitHealth:
             "error_fatal": self.error.fatal if self.error else False,
             "error_address": self.error_address,
             "attached_ports": list(self.attached_ports),
+            "sensor_serials": ({str(p): v for p, v in sorted(self.sensor_serials.items())}
+                               if self.sensor_serials is not None else None),
             "transmitter_attached": self.transmitter_attached,
+            "transmitter_serial": self.transmitter_serial,
+            "fbb_status": [f"0x{p.raw:02x}" for p in self.ports],
+            "fbb_disagrees": self.fbb_disagrees,
             "problems": self.problems(),
         }
 
@@ -306,10 +376,16 @@ class TrakstarUnit:
         self._seen_records_lost = 0
         self._poll_counter = 0
         self._poll_decoders: dict[int, object] = {}
+        self.transmitter_selected = False  # NEXT TRANSMITTER 0x30 0x00 was sent (0x30 0xFF at close)
+        self.notes: list[str] = []  # what configure() found that the self-test and the log should say
 
     @property
     def description(self) -> str:
         return f"unit {self.unit_index} ({self.transport.description})"
+
+    def now_ns(self) -> int:
+        """The unit's clock (the one its transport stamps reads with)."""
+        return self._clock_ns()
 
     # -- low-level exchange ----------------------------------------------------------------------
 
@@ -392,7 +468,7 @@ class TrakstarUnit:
         self.drain()
 
     def model_id(self) -> str:
-        """The unit's model string (EXAMINE 0x0F), e.g. 'TRAKSTAR'."""
+        """The unit's model string (EXAMINE 0x0F; 10 bytes, Flock guide p.120; a trakSTAR's is unpublished)."""
         model = self._parse(Param.MODEL_ID, commands.parse_model_id)
         if not model or not model.isprintable():
             raise TrakstarProtocolError(f"{self.description}: model id {model!r} is not a model name")
@@ -404,8 +480,7 @@ class TrakstarUnit:
         revision = self._parse(Param.REVISION, commands.parse_revision)
         unit_serial = self._parse(Param.BIRD_SERIAL_NUMBER, commands.parse_serial_number)
         tx_serial = self._parse(Param.TRANSMITTER_SERIAL_NUMBER, commands.parse_serial_number)
-        sensors = {port: self._parse(Param.SENSOR_SERIAL_NUMBER, commands.parse_serial_number, port)
-                   for port in self.attached_ports()}
+        sensors = {p: v for p, v in self.sensor_serials().items() if v}
         return UnitIdentity(model=model, unit_serial=unit_serial, transmitter_serial=tx_serial or None,
                             sensor_serials=sensors, revision=revision)
 
@@ -414,18 +489,27 @@ class TrakstarUnit:
         s = self._parse(Param.STATUS, commands.parse_status_word)
         return s
 
-    def error_code(self) -> tuple[int, int]:
-        """(error code, FBB address of the reporter) from EXAMINE 0x10; code 0 = no error."""
+    def error_code(self) -> tuple[int, int | None]:
+        """(error code, slave address for error 13 else None) from EXAMINE 0x10; code 0 = no error."""
         value = self._parse(Param.EXPANDED_ERROR_CODE, commands.parse_expanded_error_code)
         return value
+
+    def sensor_serials(self) -> dict[int, int]:
+        """Serial number of the sensor on each port (EXAMINE 0x1A on 0xF1+port); 0 = no sensor."""
+        return {port: self._parse(Param.SENSOR_SERIAL_NUMBER, commands.parse_serial_number, port)
+                for port in range(self.n_ports)}
+
+    def transmitter_serial(self) -> int:
+        """Serial number of the transmitter (EXAMINE 0x1B); 0 = no transmitter."""
+        return self._parse(Param.TRANSMITTER_SERIAL_NUMBER, commands.parse_serial_number)
 
     def fbb_status(self) -> tuple[FbbDeviceStatus, ...]:
         """FBB status of each of the unit's ports (accessible, running, sensor present, transmitter)."""
         return tuple(self._parse(Param.FBB_STATUS, commands.parse_fbb_status)[: self.n_ports])
 
     def attached_ports(self) -> tuple[int, ...]:
-        """The 0-based ports with a sensor plugged in."""
-        return tuple(p.port for p in self.fbb_status() if p.sensor_attached)
+        """The 0-based ports with a sensor plugged in (non-zero sensor serial number)."""
+        return tuple(p for p, serial in self.sensor_serials().items() if serial)
 
     def health(self) -> UnitHealth:
         """Status word, pending error code and port states, decoded (reading the error clears it)."""
@@ -440,8 +524,14 @@ class TrakstarUnit:
             if code and code == earlier.code:
                 earlier = None
         ports = self.fbb_status()
+        serials = self.sensor_serials()
+        port_status = None
+        if code and self.active_ports:
+            port_status = {p: self._parse(Param.STATUS, commands.parse_status_word, p) for p in self.active_ports}
         return UnitHealth(status=status, error=error_info(code) if code else None,
-                          error_address=address if code else None, ports=ports, earlier_error=earlier)
+                          error_address=address if code else None, ports=ports, earlier_error=earlier,
+                          sensor_serials=serials, transmitter_serial=self.transmitter_serial(),
+                          port_status=port_status)
 
     def check_error(self) -> ErrorCodeInfo | None:
         """Read the pending error code; raise ``TrakstarFatalError`` for a fatal one, return a warning."""
@@ -450,7 +540,7 @@ class TrakstarUnit:
             return None
         info = error_info(code)
         if info.fatal:
-            raise TrakstarFatalError(code, address or None)
+            raise TrakstarFatalError(code, address)
         _log.warning("%s: warning %d: %s", self.description, code, info.text)
         return info
 
@@ -466,58 +556,72 @@ class TrakstarUnit:
 
     # -- configuration ---------------------------------------------------------------------------
 
-    def configure(self, config: UnitConfig) -> UnitHealth:
-        """Apply ``config`` and verify it took: rate, range, hemisphere, format, group mode, ports.
+    def configure(self, config: UnitConfig, *, fbb_auto_config: bool = True) -> UnitHealth:
+        """Apply ``config`` and verify it took: FBB set-up, transmitter, rate, range, hemisphere, format.
 
-        Refuses (``ConfigurationError``) a port without a sensor, no sensor at all, a missing
-        transmitter, or a stream the line cannot carry; raises ``TrakstarFatalError`` for a fatal
-        error code. Returns the health read after configuring.
+        The order follows the public record: FBB auto-config first, with 600 ms before and after it
+        (Flock guide p.130; flock.c resets its cached formats after it, so the ports are set up after
+        it); the transmitter selected when the status word does not show it running (atc3dg-linux
+        sends NEXT TRANSMITTER 0x30 0x00 at start); hemisphere by CHANGE VALUE so it can be examined
+        (guide p.123); each port's format proven by one POINT record of the right size, not by the
+        status word, whose meaning on a trakSTAR is unverified. Group mode (streaming) reports every
+        attached sensor, so the configured ports must be exactly the attached ones.
+
+        ``fbb_auto_config=False`` skips the FBB set-up (and its 1.2 s): for a unit this session already
+        configured, changing only formats or mode. Refuses (``ConfigurationError``) a port without a
+        sensor, no sensor at all, a missing transmitter, or a stream the line cannot carry; raises
+        ``TrakstarFatalError`` for a fatal error code. Returns the health read after configuring.
         """
         if self.streaming:
             self.stop_streaming()
+        self._poll_decoders.clear()  # decoders of the previous format would misread the new records
+        self.notes = []
         health = self.health()
         if health.error is not None and health.error.fatal:
             raise TrakstarFatalError(health.error.code, health.error_address)
         if not health.transmitter_attached:
-            raise ConfigurationError(f"{self.description}: no transmitter attached (FBB status shows none); "
-                                     "plug in the transmitter and power-cycle the unit")
+            raise ConfigurationError(f"{self.description}: no transmitter attached (its serial number, EXAMINE "
+                                     "0x1B, reads 0); plug in the transmitter and power-cycle the unit")
         attached = health.attached_ports
         ports = config.ports if config.ports is not None else attached
         if not ports:
-            raise ConfigurationError(f"{self.description}: no sensor attached to any port")
+            raise ConfigurationError(f"{self.description}: no sensor attached to any port (every sensor "
+                                     "serial number, EXAMINE 0x1A, reads 0)")
         missing = [p for p in ports if p not in attached]
         if missing:
             raise ConfigurationError(f"{self.description}: no sensor on port(s) {missing}; attached: "
                                      f"{list(attached)}")
         group = config.mode == "stream"
         if group:
-            # Group mode reports every sensor the FBB configuration holds: ports 0..n-1. Streaming a
-            # subset that does not start at port 0 therefore also streams the ports below it.
-            active = tuple(range(max(ports) + 1))
-            unattached = [p for p in active if p not in attached]
-            if unattached:
+            extra = [p for p in attached if p not in ports]
+            if extra:
                 raise ConfigurationError(
-                    f"{self.description}: group mode streams ports 0..{max(ports)} together, but port(s) "
-                    f"{unattached} have no sensor; plug sensors into consecutive ports from 0")
+                    f"{self.description}: group mode streams every attached sensor, but port(s) {extra} "
+                    f"have a sensor the configuration does not stream ({list(ports)}); unplug them or add "
+                    "them to the configuration")
+            active = tuple(sorted(ports))
             check_line_capacity(rate_hz=config.rate_hz, n_sensors=len(active), fmt=config.fmt,
                                 line_bytes_per_s=self.line_bytes_per_s, group_mode=True,
                                 button=config.button, description=self.transport.description)
         else:
             active = tuple(ports)
+        if fbb_auto_config:
+            self._wait_s(commands.FBB_AUTO_CONFIG_WAIT_S)
+            self.send(commands.fbb_auto_config(config.fbb_auto_config_value))
+            self._wait_s(commands.FBB_AUTO_CONFIG_WAIT_S)
+        self._ensure_transmitter_running()
         self.send(commands.set_rate_hz(config.rate_hz))
         for port in active:
             self.send(commands.set_range_in(config.range_in, port))
-            self.send(commands.set_hemisphere(config.hemisphere, port))
+            self.send(commands.set_hemisphere_value(config.hemisphere, port))
             self.send(commands.select_format(config.fmt, port))
             self.send(commands.set_button_mode(config.button, port))
-        if group:
-            self.send(commands.fbb_auto_config(len(active)))
-        self.send(commands.set_group_mode(group))
+        self.send(commands.set_group_mode(False))
         got_rate = self.rate_hz()
         if abs(got_rate - config.rate_hz) > 1.0 / 256 + 1e-9:
             raise TrakstarProtocolError(f"{self.description}: asked for {config.rate_hz:g} Hz, the unit "
                                         f"reports {got_rate:g} Hz")
-        got_range = self._parse(Param.POSITION_SCALING, commands.parse_range_in, ports[0])
+        got_range = self._parse(Param.POSITION_SCALING, commands.parse_range_in, active[0])
         if got_range != config.range_in:
             raise TrakstarProtocolError(f"{self.description}: asked for a {config.range_in} in range, the "
                                         f"unit reports {got_range} in")
@@ -525,14 +629,53 @@ class TrakstarUnit:
         if got_hemisphere != config.hemisphere:
             raise TrakstarProtocolError(f"{self.description}: asked for hemisphere {config.hemisphere.name}, "
                                         f"the unit reports {got_hemisphere.name}")
-        got_format = self._parse(Param.STATUS, commands.parse_status_word, active[0]).record_format
-        if got_format is not config.fmt:
-            raise TrakstarProtocolError(f"{self.description}: asked for output format {config.fmt.name}, "
-                                        f"the status word reports {got_format.name if got_format else '?'}")
+        self.config = replace(config, mode="poll")  # group mode is off until the end: plain POINT answers
+        self.active_ports = active
+        counter = self._poll_counter
+        try:
+            for port in active:
+                self.poll((port,))  # one record of exactly the format's size, or a protocol error naming it
+        finally:
+            self._poll_decoders.clear()
+            self._poll_counter = counter
+            self.config = None
+        status = self._parse(Param.STATUS, commands.parse_status_word, active[0])
+        if status.record_format is not config.fmt:
+            self.notes.append(
+                f"port {active[0]} answers POINT in {config.fmt.name} but its status word 0x{status.raw:04x} "
+                f"shows format {status.record_format.name if status.record_format else '?'}: the status word "
+                "does not follow the Flock layout on this unit")
+        if group:
+            self.send(commands.set_group_mode(True))
         self.check_error()
         self.config = config
         self.active_ports = active
+        for note in self.notes:
+            _log.warning("%s: %s", self.description, note)
         return self.health()
+
+    def _ensure_transmitter_running(self) -> None:
+        """Select transmitter 0 (NEXT TRANSMITTER 0x30 0x00) when the status word shows it not running.
+
+        atc3dg-linux sends it at start and waits up to 7 s; every API-level driver selects a
+        transmitter before tracking; ChristophJud/ATC3DGTracker works without. The RUNNING bit's
+        meaning on a trakSTAR is unverified, so a unit that still shows it clear is noted, not refused:
+        the POINT check that follows proves whether records come.
+        """
+        if self.status().running:
+            return
+        self.send(commands.next_transmitter(0))
+        self.transmitter_selected = True
+        waited = 0.0
+        while waited < TRANSMITTER_SELECT_WAIT_S:
+            self._wait_s(_TRANSMITTER_POLL_S)
+            waited += _TRANSMITTER_POLL_S
+            if self.status().running:
+                self.notes.append(f"the transmitter was not running; NEXT TRANSMITTER 0 started it "
+                                  f"(within {waited:.1f} s)")
+                return
+        self.notes.append(f"the status word's RUNNING bit stays clear {TRANSMITTER_SELECT_WAIT_S:g} s after "
+                          "NEXT TRANSMITTER 0 (its meaning on a trakSTAR is unverified)")
 
     # -- streaming and polling -------------------------------------------------------------------
 
@@ -544,7 +687,9 @@ class TrakstarUnit:
         if self.config is None:
             raise ConfigurationError(f"{self.description}: configure() first")
         return RecordDecoder(self.config.fmt, unit=self.unit_index, group_mode=group_mode,
-                             ports=tuple(ports), range_in=self.config.range_in, button=self.config.button)
+                             ports=tuple(ports), range_in=self.config.range_in, button=self.config.button,
+                             quaternion_convention=self.config.quaternion_convention,
+                             matrix_convention=self.config.matrix_convention)
 
     def start_streaming(self) -> None:
         """STREAM '@' in group mode: records of every active port until ``stop_streaming``."""
@@ -654,10 +799,13 @@ class TrakstarUnit:
         return out
 
     def close(self) -> None:
-        """Stop streaming if needed and close the transport; never raises."""
+        """Stop streaming if needed, switch off a transmitter this unit selected, close; never raises."""
         try:
             if self.streaming:
                 self.send(commands.stop_stream())
+            if self.transmitter_selected:
+                self.send(commands.next_transmitter(0xFF))  # atc3dg-linux: atc_select_tx(0xFF) at close
+                self.transmitter_selected = False
         except TrakstarError as exc:
             _log.debug("%s: stop at close failed (%s)", self.description, exc)
         self.streaming = False

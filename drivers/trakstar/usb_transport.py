@@ -35,12 +35,13 @@ from drivers.trakstar.transport import (
 _log = logging.getLogger(__name__)
 
 TRAKSTAR_USB_IDS: tuple[tuple[int, int, str], ...] = (
-    (0x04B4, 0x1005, "trakSTAR"),
-    (0x04B4, 0x1003, "medSAFE"),
-    (0x21E2, 0x1005, "driveBAY2"),
-    (0x21E2, 0x1008, "driveBAY2"),
+    (0x04B4, 0x1005, "trakSTAR"),  # seanyun/trakstar_ros: BIRD_VENDOR 1204, BIRD_PRODUCT 4101 // trakSTAR
+    (0x04B4, 0x1003, "medSAFE"),  # trakstar_ros: //#define BIRD_PRODUCT 4099 // medSAFE
+    (0x21E2, 0x1003, "medSAFE"),  # henrykrumb/atc3dg-linux udev rules (NDI's vendor id; family by product)
+    (0x21E2, 0x1005, "trakSTAR"),  # aforren1/toon class Trakstar: bird_vendor 0x21e2, bird_product 0x1005
+    (0x21E2, 0x1008, "driveBAY2"),  # tatsuya-s/TrakSTARROS: //#define BIRD_PRODUCT 0x1008 // driveBAY2
 )
-"""(vendor, product, family) of every USB id seen on trakSTAR-family units in the wild."""
+"""(vendor, product, family) of every USB id public trakSTAR-family drivers use."""
 
 CONFIGURATION = 1
 INTERFACE = 0
@@ -282,6 +283,10 @@ class UsbTransport(Transport):
                 pass  # not supported by the backend/OS, or no driver bound: nothing to detach
             self._set_configuration()
             usb.util.claim_interface(dev, INTERFACE)
+            # as every public driver does at open (trakstar_ros, atc3dg-linux): usb_set_altinterface(handle,
+            # 0), usb_clear_halt(handle, BIRD_EP_IN); a halted IN endpoint would fail every read with EPIPE
+            dev.set_interface_altsetting(interface=INTERFACE, alternate_setting=0)
+            dev.clear_halt(EP_IN)
         except usb.core.USBError as exc:
             if exc.errno in (errno.EACCES, errno.EPERM):
                 raise TransportIOError(

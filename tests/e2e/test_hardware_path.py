@@ -17,13 +17,16 @@ from bighand_capture.service.mock import MockWorld
 from bighand_capture.service.replay import replay_recording
 from drivers.trakstar.emulator.pty_link import PtyLink
 from drivers.trakstar.emulator.system import EmulatedSystem
+from drivers.trakstar.motion import HeldMotion, SyntheticMotion
 from drivers.trakstar.types import RecordFormat
 from tests.e2e.conftest import DEMO, wait_for
 
 
 @pytest.fixture
 def pty_units():
-    system = EmulatedSystem(2, (4, 2), rate_hz=20.0, clock=time.monotonic_ns)
+    # still while the service's first-contact self-test reads the units, then moving
+    system = EmulatedSystem(2, (4, 2), rate_hz=20.0, clock=time.monotonic_ns,
+                            motion=HeldMotion(SyntheticMotion(6), hold_ns=20_000_000_000))
     links = [PtyLink(system.units[i]).start() for i in range(2)]
     try:
         yield [link.slave_path for link in links]
@@ -47,7 +50,11 @@ def test_serial_units_record_raw_bytes_and_commands(make_config, pty_units, tmp_
     built = build_service(config, loaded.shape, loaded.calibration, trackers=[tracker], camera=world.camera())
     built.service.start()
     try:
-        wait_for(lambda: built.pipeline.status()["devices"][0]["items"] > 20, what="tracker records", timeout_s=60)
+        # both units past their self-test (seconds on a serial line) and streaming
+        wait_for(lambda: (built.pipeline.status()["devices"][0].get("unit0_state") == "streaming"
+                          and built.pipeline.status()["devices"][0].get("unit1_state") == "streaming"
+                          and built.pipeline.status()["devices"][0]["items"] > 20), what="tracker records",
+                 timeout_s=60)
         built.service.handle({"cmd": "record.start", "subject": "s01", "session": "pty"})
         wait_for(lambda: (built.pipeline.status()["recording"].get("depth_frames") or 0) > 60, what="frames")
         st = built.service.status()
@@ -58,6 +65,7 @@ def test_serial_units_record_raw_bytes_and_commands(make_config, pty_units, tmp_
     dev = st["devices"][0]
     assert dev["name"] == "tracker" and dev["state"] == "streaming"
     assert dev["unit0_state"] == "streaming" and dev["unit1_state"] == "streaming"
+    assert dev["unit0_quaternion_convention"] == "conjugate" and not dev["unit0_conventions_unknown"]
     path = Path(summary["files"][0])
     report = inspect_recording([path])
     assert report["ok"]

@@ -11,6 +11,8 @@ capture PC. That pacing is the devices' behaviour, not test synchronisation: the
 
 from __future__ import annotations
 
+import json
+
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,7 @@ from bighand_capture.service.replay import replay_recording
 from drivers.depth.fake_v4l2 import FakeCamera, FakeFrame, FakeV4L2
 from drivers.trakstar.decoder import RecordDecoder, encode_record
 from drivers.trakstar.emulator.system import EmulatedSystem
+from drivers.trakstar.motion import HeldMotion, SyntheticMotion
 from drivers.trakstar.emulator.usb_backend import (
     EmulatedUsbBackend,
     EmulatedUsbDevice,
@@ -88,7 +91,10 @@ def depth_frames(n: int) -> list[FakeFrame]:
 
 @pytest.fixture
 def usb_units() -> EmulatedUsbBackend:
-    system = EmulatedSystem(2, (4, 2), origin_ns=time.monotonic_ns())
+    # held still for the service's first-contact self-test, then moving (tracker.quaternion_convention
+    # is "auto": the annotations depend on what the self-test finds)
+    system = EmulatedSystem(2, (4, 2), origin_ns=time.monotonic_ns(),
+                            motion=HeldMotion(SyntheticMotion(6), hold_ns=15_000_000_000))
     devices = [EmulatedUsbDevice(system.units[i], f"DEMO-UNIT-{i}", clock=RealClock(), address=2 + i,
                                  port_numbers=(i + 1,)) for i in range(2)]
     return EmulatedUsbBackend(devices)
@@ -141,6 +147,9 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
         built.service.shutdown()
     dev = st["devices"][0]
     assert dev["unit0_state"] == "streaming" and dev["unit1_state"] == "streaming"
+    # the self-test ran at first contact and found what the emulator sends (the public record's default)
+    assert dev["unit0_selftest"] == "ok" and dev["unit1_selftest"] == "ok", dev
+    assert dev["unit0_quaternion_convention"] == "conjugate" == dev["unit1_quaternion_convention"]
     assert st["devices"][1]["state"] == "streaming"
     path = Path(summary["files"][0])
     report = inspect_recording([path])
@@ -162,6 +171,11 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
     res = replay_recording(path, out)
     assert res.frames == frames and res.reads > 0
     assert annotations(out) == recorded
+    reader = RecordingReader(path)
+    reader.load_head()
+    meta = reader.metadata["session"]
+    assert meta["device.tracker.unit0.quaternion_convention"] == "conjugate"
+    assert json.loads(meta["device.tracker.unit1.selftest"])["quaternion_convention"] == "conjugate"
 
 
 # -- the decoder restart at a recording's boundary, deterministic (no threads, no devices) ----------------
@@ -246,6 +260,12 @@ def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_
     from bighand_capture.service.sessions import SessionInfo
     from tests.e2e.conftest import DEMO
 
+    # the demo session's units sent Hamilton quaternions (made before the conventions were reviewed): the
+    # hardware source stands in for such a unit, so the config pins what the self-test would have found
+    text = config_path.read_text()
+    assert 'record_format = "POSITION_QUATERNION"' in text
+    config_path.write_text(text.replace('record_format = "POSITION_QUATERNION"',
+                                        'record_format = "POSITION_QUATERNION"\nquaternion_convention = "hamilton"'))
     config = load_config(config_path)
     built = build_service(config, load_hand_shape(config.hand.shape), load_calibration(config.hand.calibration),
                           control=False)  # mock devices, never started: only its processor and recorder are used

@@ -41,7 +41,7 @@ def _usb_backend(*serials: str) -> EmulatedUsbBackend:
 
 def test_wait_connected_true_when_streaming_false_when_absent() -> None:
     backend = _usb_backend("RT1")
-    cfg = UnitConfig(rate_hz=80, ports=(0, 1))
+    cfg = UnitConfig(rate_hz=80, ports=(0, 1, 2, 3))  # group mode streams every attached sensor
     here = Tracker([usb_unit_spec(serial_number="RT1", config=cfg, backend=backend)], {"S1": (0, 0)})
     with pytest.raises(RuntimeError, match="before start"):
         here.wait_connected(0.1)

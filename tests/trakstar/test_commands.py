@@ -101,8 +101,12 @@ def test_parsers_round_trip_and_reject_bad_sizes() -> None:
     assert C.parse_group_mode(b"\x01") is True
     assert C.parse_hemisphere(b"\x0c\x00") is Hemisphere.LOWER
     assert C.parse_error_code(b"\x05") == 5
-    assert C.parse_expanded_error_code(b"\x05\x02") == (5, 2)
-    assert C.parse_revision(bytes((71, 3))) == (3, 71)
+    # Flock guide p.121: the second byte is a slave address (its low 4 bits) for error 13 only
+    assert C.parse_expanded_error_code(b"\x05\x02") == (5, None)
+    assert C.parse_expanded_error_code(b"\x0d\x93") == (13, 3)
+    # Flock guide p.112: INT (major) is the least significant byte, which comes first
+    assert C.parse_revision(bytes((3, 71))) == (3, 71)
+    assert C.parse_revision(C.encode_revision(3, 12)) == (3, 12)
     with pytest.raises(ValueError, match="MODEL_ID answer must be 10 bytes, got 3"):
         C.parse_model_id(b"abc")
     with pytest.raises(ValueError, match="not ASCII"):

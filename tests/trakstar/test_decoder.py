@@ -249,11 +249,12 @@ def test_impossible_values_are_discarded_not_emitted() -> None:
     assert dg.feed(bad_addr, 0) == [] and dg.invalid_records == 1
 
 
-def test_zero_position_is_flagged_not_attached() -> None:
+def test_zero_position_is_flagged_zero_pose_not_not_attached() -> None:
+    # no public source says a missing sensor reads (0, 0, 0): the decoder names what it sees
     zero = encode_record(RecordFormat.POSITION_ANGLES, position_mm=(0, 0, 0), angles_deg=(0, 0, 0))
     near = encode_record(RecordFormat.POSITION_ANGLES, position_mm=(0.2, 0, 0), angles_deg=(0, 0, 0))
     recs = RecordDecoder(RecordFormat.POSITION_ANGLES).feed(zero + near, 0)
-    assert [r.flags for r in recs] == [SensorFlags.NOT_ATTACHED, SensorFlags.NONE]
+    assert [r.flags for r in recs] == [SensorFlags.ZERO_POSE, SensorFlags.NONE]
     assert recs[0].flags.unhealthy
 
 

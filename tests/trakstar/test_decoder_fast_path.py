@@ -157,8 +157,8 @@ def test_fast_path_flags_zero_position_and_port_health() -> None:
     zero = b"".join(encode_record(fmt, position_mm=(0, 0, 0), angles_deg=(10, 0, 0), port=p) for p in ports)
     recs = dec.feed(zero, 1)
     assert dec.general_calls == 1
-    assert [r.flags for r in recs] == [SensorFlags.NOT_ATTACHED, SensorFlags.NOT_ATTACHED,
-                                       SensorFlags.NOT_ATTACHED | SensorFlags.TRANSMITTER_NOT_ATTACHED]
+    assert [r.flags for r in recs] == [SensorFlags.ZERO_POSE, SensorFlags.ZERO_POSE,
+                                       SensorFlags.ZERO_POSE | SensorFlags.TRANSMITTER_NOT_ATTACHED]
     assert all(type(r.flags) is SensorFlags for r in recs)
 
 

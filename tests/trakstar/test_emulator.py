@@ -63,12 +63,15 @@ def test_identity_answers() -> None:
 def test_change_then_examine_round_trips() -> None:
     unit = EmulatedUnit(2)
     unit.receive(C.set_rate_hz(240) + C.set_range_in(72, port=1) + C.set_group_mode(True)
-                 + C.set_hemisphere(C.Hemisphere.LOWER, port=0) + C.change(Param.FILTER, b"\x02\x00"), 0)
+                 + C.set_hemisphere_value(C.Hemisphere.LOWER, port=0) + C.change(Param.FILTER, b"\x02\x00")
+                 + C.set_hemisphere(C.Hemisphere.UPPER, port=1), 0)
     assert C.parse_rate_hz(examine(unit, Param.MEASUREMENT_RATE)) == 240.0
     assert C.parse_range_in(examine(unit, Param.POSITION_SCALING, 1)) == 72
     assert C.parse_range_in(examine(unit, Param.POSITION_SCALING, 0)) == 36
     assert C.parse_group_mode(examine(unit, Param.GROUP_MODE)) is True
     assert C.parse_hemisphere(examine(unit, Param.HEMISPHERE, 0)) is C.Hemisphere.LOWER
+    # Flock guide p.123 note 3: a value set by 'L' (not CHANGE VALUE) cannot be EXAMINEd
+    assert C.parse_hemisphere(examine(unit, Param.HEMISPHERE, 1)) is C.Hemisphere.FORWARD
     assert examine(unit, Param.FILTER) == b"\x02\x00"
 
 
@@ -179,7 +182,7 @@ def test_rate_change_while_streaming() -> None:
 def test_unknown_command_and_bad_address_raise_errors() -> None:
     unit = EmulatedUnit(2)
     unit.receive(b"\x01", 0)
-    assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE)) == (6, 0)
+    assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE)) == (6, None)
     assert C.parse_error_code(examine(unit, Param.ERROR_CODE)) == 0  # a warning clears when read
     unit.receive(C.point(3), 0)  # the unit has ports 0 and 1
     assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE)) == (13, 4)
@@ -253,9 +256,10 @@ def test_fault_sensor_unplugged() -> None:
     recs = RecordDecoder(F, group_mode=True, ports=(0, 1, 2)).feed(unit.read(1 << 16, 10 * MS), 0)
     assert all(r.position_mm == (0.0, 0.0, 0.0) for r in recs if r.port == 1)
     assert all(r.position_mm != (0.0, 0.0, 0.0) for r in recs if r.port != 1)
-    assert [SensorFlags.NOT_ATTACHED in r.flags for r in recs] == [r.port == 1 for r in recs]
+    assert [SensorFlags.ZERO_POSE in r.flags for r in recs] == [r.port == 1 for r in recs]
+    assert C.parse_serial_number(examine(unit, Param.SENSOR_SERIAL_NUMBER, 1, t=10 * MS)) == 0
     unit.receive(C.stop_stream(), 10 * MS)
-    assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE, t=10 * MS)) == (5, 2)
+    assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE, t=10 * MS)) == (5, None)
     # the condition re-raises the warning as long as it lasts
     assert C.parse_status_word(examine(unit, Param.STATUS, 1, t=10 * MS)).error
     assert C.parse_error_code(examine(unit, Param.ERROR_CODE, t=10 * MS)) == 5
@@ -269,7 +273,7 @@ def test_fault_sensor_unplugged() -> None:
 def test_fault_sensor_saturated_and_transmitter_missing() -> None:
     unit = EmulatedUnit(2)
     unit.set_saturated(0)
-    assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE)) == (32, 1)
+    assert C.parse_expanded_error_code(examine(unit, Param.EXPANDED_ERROR_CODE)) == (32, None)
     unit.set_saturated(0, False)
     unit.set_transmitter_attached(False)
     unit.receive(C.set_group_mode(True) + C.point(), 0)
@@ -277,6 +281,7 @@ def test_fault_sensor_saturated_and_transmitter_missing() -> None:
     assert [r.position_mm for r in recs] == [(0.0, 0.0, 0.0)] * 2
     assert C.parse_error_code(examine(unit, Param.ERROR_CODE)) == 4
     assert not C.parse_fbb_status(examine(unit, Param.FBB_STATUS))[0].transmitter_attached
+    assert C.parse_serial_number(examine(unit, Param.TRANSMITTER_SERIAL_NUMBER)) == 0
 
 
 def test_fault_unit_unplugged_raises_enodev_until_replug() -> None:

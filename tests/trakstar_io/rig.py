@@ -5,8 +5,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from drivers.trakstar.emulator import EmulatedSystem, FaultPlan
+from drivers.trakstar.emulator import DeviceBehaviour, EmulatedSystem, FaultPlan
 from drivers.trakstar.emulator.usb_backend import EmulatedUsbBackend, EmulatedUsbDevice, VirtualClock
+from drivers.trakstar.motion import MotionSource
 from drivers.trakstar.tracker import Tracker, TrackerError, TrackerOptions, UnitSpec
 from drivers.trakstar.types import TrackerRecord
 from drivers.trakstar.unit import UnitConfig
@@ -32,11 +33,13 @@ class UsbRig:
 
 
 def usb_rig(n_units: int = 2, ports: int | Sequence[int] = 3,
-            faults: Sequence[FaultPlan | None] | None = None) -> UsbRig:
+            faults: Sequence[FaultPlan | None] | None = None, *, behaviour: DeviceBehaviour | None = None,
+            motion: MotionSource | None = None, in_halted_at_open: bool = False) -> UsbRig:
     """``n_units`` emulated units on one sync cable, each its own USB device with its own virtual clock."""
-    system = EmulatedSystem(n_units, ports, origin_ns=START_NS, faults=faults)
+    system = EmulatedSystem(n_units, ports, origin_ns=START_NS, faults=faults, behaviour=behaviour, motion=motion)
     clocks = [VirtualClock(START_NS) for _ in range(n_units)]
-    devices = [EmulatedUsbDevice(u, f"TS{1001 + i}", clock=clocks[i], address=2 + i, port_numbers=(i + 1,))
+    devices = [EmulatedUsbDevice(u, f"TS{1001 + i}", clock=clocks[i], address=2 + i, port_numbers=(i + 1,),
+                                 in_halted_at_open=in_halted_at_open)
                for i, u in enumerate(system.units)]
     return UsbRig(system, clocks, devices, EmulatedUsbBackend(devices))
 

@@ -35,7 +35,7 @@ def test_json_lists_and_probes_both_units(two_units, capsys: pytest.CaptureFixtu
     assert p0["health"]["attached_ports"] == [0, 1, 2] and p0["health"]["error_code"] == 0
     p1 = units[1]["probe"]
     assert p1["health"]["error_code"] == 32
-    assert "warning 32 (FBB address 1): sensor saturated" in p1["health"]["problems"]
+    assert "warning 32: sensor saturated" in p1["health"]["problems"]
     assert "depth" in out and isinstance(out["depth"]["devices"], list)
 
 
@@ -86,3 +86,54 @@ def test_missing_depth_discovery_is_one_clear_line(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(devices.importlib, "import_module", fake)
     result = devices.list_depth()
     assert result["devices"] == [] and "depth discovery is not available in this build" in result["error"]
+
+
+def test_selftest_over_usb_reports_the_conventions_and_json(monkeypatch: pytest.MonkeyPatch,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    import time
+
+    from drivers.trakstar.emulator import EmulatedSystem
+    from drivers.trakstar.emulator.usb_backend import EmulatedUsbBackend, EmulatedUsbDevice, RealClock
+    from drivers.trakstar.motion import Pose, StaticMotion
+
+    # the CLI waits in real time (FBB auto-config's 600 ms): the emulated units run on the real clock
+    still = StaticMotion([Pose((150.0 + 9 * s, 20.0, 60.0), (30.0 + 20 * s, 25.0, -40.0)) for s in range(6)])
+    system = EmulatedSystem(2, 3, motion=still, origin_ns=time.monotonic_ns())
+    backend = EmulatedUsbBackend([EmulatedUsbDevice(u, f"TS{1001 + i}", clock=RealClock(), address=2 + i,
+                                                    port_numbers=(i + 1,)) for i, u in enumerate(system.units)])
+    monkeypatch.setattr(devices, "_usb_backend_factory", lambda: backend)
+    assert main(["devices", "--json", "--selftest", "--stream-s", "0.3"]) == 0
+    units = json.loads(capsys.readouterr().out)["trakstar_usb"]["units"]
+    for u in units:
+        st = u["probe"]["selftest"]
+        assert st["ok"] and st["quaternion_convention"] == "conjugate" and st["matrix_convention"] == "manual"
+        assert st["records_per_cycle"] == 3 and st["recommended_mode"] == "stream"
+        assert [s["port"] for s in st["sensors"]] == [0, 1, 2]
+
+
+def test_selftest_against_trakstar_emulate_on_a_pty(monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """The dry run the docs describe: `trakstar emulate --pty --still` in one process, `devices --selftest`."""
+    import signal
+    import subprocess
+    import sys
+
+    from drivers.trakstar.emulator.usb_backend import EmulatedUsbBackend
+
+    monkeypatch.setattr(devices, "_usb_backend_factory", lambda: EmulatedUsbBackend([]))
+    proc = subprocess.Popen([sys.executable, "-m", "bighand_capture.cli.main", "trakstar", "emulate", "--pty",
+                             "--still", "--sensors", "2", "--rate", "240", "--quaternion-convention", "hamilton",
+                             "--matrix-convention", "transposed"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        path = proc.stdout.readline().strip()
+        assert path.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else path
+        assert main(["devices", "--serial", path, "--selftest", "--stream-s", "0.5"]) == 0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=30)
+    text = capsys.readouterr().out
+    assert "trakSTAR self-test: unit 0 (serial" in text and ": OK" in text
+    assert "MATRIX words: transposed; QUATERNION words: hamilton" in text
+    assert "group-stream at 240 Hz" in text and "records per measurement cycle: 3; recommended mode: stream" in text

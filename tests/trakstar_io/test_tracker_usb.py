@@ -97,7 +97,7 @@ def test_sensor_unplugged_mid_stream_flags_its_records_and_warns() -> None:
     assert all(r.flags & SensorFlags.NOT_ATTACHED for r in port1 if r.position_mm == (0.0, 0.0, 0.0))
     assert not any(r.flags & SensorFlags.NOT_ATTACHED for r in records if r.port != 1)
     warnings = [e.message for e in events if e.kind == "warning"]
-    assert any("warning 5 (FBB address 2): sensor calibration data corrupt or sensor not connected" in w
+    assert any("warning 5 (port(s) [1], by their status words): sensor calibration data corrupt or sensor not connected" in w
                for w in warnings)
     # after the replug the sensor's records are healthy again
     assert port1[-1].flags == SensorFlags.NONE and port1[-1].position_mm != (0.0, 0.0, 0.0)
@@ -114,7 +114,7 @@ def test_saturated_sensor_is_flagged_after_a_health_probe() -> None:
     sat = [r for r in records if r.flags & SensorFlags.SATURATED]
     assert sat and {r.port for r in sat} == {2}
     assert all(r.flags.unhealthy for r in sat)
-    assert any("warning 32 (FBB address 3): sensor saturated" in e.message for e in events if e.kind == "warning")
+    assert any("warning 32 (port(s) [2], by their status words): sensor saturated" in e.message for e in events if e.kind == "warning")
 
 
 def test_transmitter_missing_mid_stream_flags_every_port() -> None:
@@ -152,7 +152,8 @@ def test_usb_disconnect_mid_stream_reconnects_with_backoff_and_reports_the_gap()
     assert isinstance(disc.error, TransportDisconnected)
     assert "unit disconnected during read" in disc.message and "Errno 19" in disc.message
     gap = next(e for e in events if e.kind == "gap")
-    assert gap.gap_ns is not None and 700_000_000 <= gap.gap_ns <= 2_000_000_000
+    # unplugged 0.7 s; the reconnect then sets the unit up again, FBB auto-config's 2 x 0.7 s included
+    assert gap.gap_ns is not None and 700_000_000 <= gap.gap_ns <= 3_500_000_000
     after = [i for i, r in enumerate(records) if r.flags & SensorFlags.AFTER_RECONNECT]
     assert [records[i].port for i in after] == [0, 1, 2]  # every port of the first report after the gap
     assert len({records[i].counter for i in after}) == 1
@@ -304,7 +305,7 @@ def test_polling_mode_reads_health_and_flags_a_saturated_sensor() -> None:
         records = collect(tracker, {0: 3 * 60})[0]
     flagged = [r for r in records if r.flags & SensorFlags.SATURATED]
     assert flagged and {r.port for r in flagged} == {1}
-    assert any("warning 32 (FBB address 2): sensor saturated" in e.message for e in events)
+    assert any("warning 32 (port(s) [1], by their status words): sensor saturated" in e.message for e in events)
 
 
 def test_unit_reader_for_a_callers_own_thread() -> None:

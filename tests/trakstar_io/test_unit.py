@@ -33,9 +33,13 @@ def test_open_reads_identity_and_detects_attached_ports() -> None:
         health = unit.health()
         assert health.attached_ports == (0, 1) and health.transmitter_attached
         assert health.port_flags(2) & SensorFlags.NOT_ATTACHED and not health.port_flags(0)
-        assert health.error is not None and health.error.code == 5 and health.error_address == 3
+        # the expanded error byte names a slave only for error 13 (Flock guide p.121): not an address here;
+        # the sensor serial numbers say which port has no sensor
+        assert health.error is not None and health.error.code == 5 and health.error_address is None
+        assert health.sensor_serials == {0: emu.sensor_serials[0], 1: emu.sensor_serials[1], 2: 0, 3: 0}
         assert health.to_json()["problems"] == [
-            "warning 5 (FBB address 3): sensor calibration data corrupt or sensor not connected"]
+            "warning 5 (port(s) [2, 3], by their sensor serial numbers): sensor calibration data corrupt or sensor not "
+            "connected"]
     finally:
         unit.close()
 
@@ -86,7 +90,7 @@ def test_a_port_without_sensor_is_refused() -> None:
         unit.open()
         with pytest.raises(ConfigurationError, match=r"no sensor on port\(s\) \[1\]; attached: \[0, 2\]"):
             unit.configure(UnitConfig(ports=(0, 1)))
-        with pytest.raises(ConfigurationError, match="group mode streams ports 0..2 together"):
+        with pytest.raises(ConfigurationError, match=r"group mode streams every attached sensor, but port\(s\) \[0\]"):
             unit.configure(UnitConfig(ports=(2,)))
         unit.configure(UnitConfig(ports=(0, 2), mode="poll"))  # polling addresses each port itself
         assert [r.port for r in unit.poll()] == [0, 2]

@@ -30,9 +30,12 @@ def test_every_known_id_is_found_with_serial_and_location() -> None:
     ]
     units = list_usb_units(_bus(*devices))
     assert [(u.vendor_id, u.product_id) for u in units] == [(v, p) for v, p, _ in TRAKSTAR_USB_IDS]
-    assert [u.serial_number for u in units] == ["SN0", "SN1", "SN2", "SN3"]
-    assert [u.location for u in units] == ["1-2.1", "1-2.2", "1-2.3", "1-2.4"]
-    assert units[1].family == "medSAFE"
+    assert [u.serial_number for u in units] == ["SN0", "SN1", "SN2", "SN3", "SN4"]
+    assert [u.location for u in units] == ["1-2.1", "1-2.2", "1-2.3", "1-2.4", "1-2.5"]
+    # the ids and families public drivers use (docs/HARDWARE.md): 21e2:1003 too, 21e2:1005 is a trakSTAR
+    assert [(u.vendor_id, u.product_id, u.family) for u in units] == [
+        (0x04B4, 0x1005, "trakSTAR"), (0x04B4, 0x1003, "medSAFE"), (0x21E2, 0x1003, "medSAFE"),
+        (0x21E2, 0x1005, "trakSTAR"), (0x21E2, 0x1008, "driveBAY2")]
     assert units[2].to_json()["vendor_id"] == "21e2"
 
 

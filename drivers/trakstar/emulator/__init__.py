@@ -4,7 +4,11 @@ API (stable; ``usb_backend.py`` and the tests build on it)
 -----------------------------------------------------------
 ``EmulatedUnit(n_ports=1, *, rate_hz=80.0, motion=None, motion_sensors=None, cycle_clock=None,
 clock=None, faults=None, name="unit0", serial_number=1001, sensor_serials=None, transmitter_serial=5001,
-model_id="TRAKSTAR", reset_settle_ns=0, max_buffer_bytes=1 << 20)``
+model_id="TRAKSTAR", reset_settle_ns=0, max_buffer_bytes=1 << 20, behaviour=None)``
+
+``behaviour`` (``DeviceBehaviour``) holds a switch for every behaviour the public record leaves open
+(quaternion and matrix conventions, group-mode streaming, records per cycle, the status word's layout,
+whether the transmitter runs at power-on); its defaults are what the record says.
 
 - ``receive(data: bytes, now_ns: int | None = None) -> None``: host -> device bytes. Commands are parsed
   with the command table of ``drivers.trakstar.commands`` (prefix 0xF1+i addresses port i) and take
@@ -21,17 +25,19 @@ model_id="TRAKSTAR", reset_settle_ns=0, max_buffer_bytes=1 << 20)``
 
 Behaviour
 ---------
-- Measurement rate 20..255 Hz (CHANGE VALUE 0x07, Hz x 256); three reports per measurement cycle, so
-  rate 240 gives 720 reports/s. Report k is due at ``cycle_clock.origin_ns + k * 256e9 // (3 * word)``:
+- Measurement rate 20..255 Hz (CHANGE VALUE 0x07, Hz x 256); three reports per measurement cycle (or
+  ``behaviour.records_per_cycle``), so rate 240 gives 720 reports/s. Report k is due at ``cycle_clock.origin_ns + k * 256e9 // (3 * word)``:
   units sharing a ``CycleClock`` (``EmulatedSystem``) report at the same instants (sync cable).
 - STREAM '@' starts reports at the next grid instant; 0x3F and POINT 'B' stop it. In group mode
-  (CHANGE 0x23 = 1) a report holds one record per active port (FBB auto-config 0x32 sets how many),
-  each followed by its address byte (port + 1); without group mode a report is the record of the port
+  (CHANGE 0x23 = 1) a report holds one record per port that had a sensor at the last FBB
+  auto-config 0x32 (which also resets every port to POSITION/ANGLES and ignores input for 600 ms), each
+  followed by its address byte (port + 1); without group mode a report is the record of the port
   that prefixed '@' (default port 0). POINT answers at once (one record, or one per active port in group
   mode without a prefix).
 - Output formats V W X Y Z 0x5C ] per port (an unprefixed format command sets every port), position
-  scaling 36/72 in, button mode 'M' (button byte 0), hemisphere 'L' (stored, does not change the
-  motion). EXAMINE answers every parameter of ``commands.RESPONSE_SIZES`` with exactly that many bytes;
+  scaling 36/72 in, button mode 'M' (button byte 0), hemisphere 'L' or CHANGE 0x16 (stored, does not
+  change the motion; EXAMINE 0x16 shows only a value set by CHANGE VALUE, guide p.123), NEXT
+  TRANSMITTER 0x30 (0xFF off). EXAMINE answers every parameter of ``commands.RESPONSE_SIZES`` with exactly that many bytes;
   CHANGE of an unknown value is stored and read back. Unknown commands raise error 6, an address
   beyond the unit's ports error 13.
 - Records come from a motion source (``drivers.trakstar.motion``: CSV recordings or synthetic), encoded
@@ -40,7 +46,7 @@ Behaviour
 Faults (``FaultPlan`` events at report slots, random rates with a seed, or the inject methods):
 phase errors (one byte's bit 7 flipped), dropped reports (a cycle skipped), error codes
 (``inject_error``: fatal codes stop measuring until RESET and stay readable; warnings clear when read),
-sensor unplugged (zero pose + error 5, FBB status without the sensor), saturated (error 32),
+sensor unplugged (zero pose + error 5, sensor serial 0, FBB status without the sensor), saturated (error 32),
 transmitter missing (zero pose on every port + error 4), the whole unit unplugged (``unplug``/``replug``:
 ENODEV), going silent (``go_silent``), garbage (``set_garbage``: random bytes instead of answers and
 records). Conditions (unplugged, saturated, no transmitter) re-raise their warning after it is read,
@@ -53,6 +59,7 @@ the USB transport's author).
 from drivers.trakstar.emulator.device import (
     RECORDS_PER_CYCLE,
     CycleClock,
+    DeviceBehaviour,
     EmulatedUnit,
     EmulatedUnitGone,
     FaultEvent,
@@ -64,6 +71,7 @@ from drivers.trakstar.emulator.system import EmulatedSystem
 __all__ = [
     "RECORDS_PER_CYCLE",
     "CycleClock",
+    "DeviceBehaviour",
     "EmulatedSystem",
     "EmulatedUnit",
     "EmulatedUnitGone",

@@ -27,11 +27,18 @@ from drivers.trakstar.commands import (
 from drivers.trakstar.decoder import pack_words, quantize_words
 from drivers.trakstar.errors import error_info
 from drivers.trakstar.motion import MotionSource, Pose, SyntheticMotion
-from drivers.trakstar.types import RecordFormat
+from drivers.trakstar.types import (
+    DEFAULT_MATRIX_CONVENTION,
+    DEFAULT_QUATERNION_CONVENTION,
+    MatrixConvention,
+    QuaternionConvention,
+    RecordFormat,
+)
 
 __all__ = [
     "RECORDS_PER_CYCLE",
     "CycleClock",
+    "DeviceBehaviour",
     "EmulatedUnit",
     "EmulatedUnitGone",
     "FaultEvent",
@@ -40,11 +47,49 @@ __all__ = [
 ]
 
 RECORDS_PER_CYCLE = 3
-"""The unit reports three records per measurement cycle: rate 240 Hz -> 720 reports/s."""
+"""The unit reports three records per measurement cycle: rate 240 Hz -> 720 reports/s (opensurgsim, at
+the ATC3DG API level; ``DeviceBehaviour.records_per_cycle`` models the raw wire's open question)."""
 
 MAX_EMULATED_PORTS = 4
 DEFAULT_RATE_HZ = 80.0
-DEFAULT_MODEL_ID = "TRAKSTAR"  # the real unit's 10-character model string is unverified
+DEFAULT_MODEL_ID = "TRAKSTAR"  # the real unit's 10-character model string is unpublished
+REVISION = (3, 71)  # (INT, FRA) as the unit sends them: major first (Flock guide p.112)
+FBB_CONFIG_BUSY_NS = 600_000_000  # the guide's 600 ms after FBB auto-config (p.130)
+
+
+@dataclass(frozen=True)
+class DeviceBehaviour:
+    """How the emulated unit behaves where no public source settles what a trakSTAR does.
+
+    The defaults are what the public record says (the evidence table in docs/HARDWARE.md); every
+    field is a switch the tests run both ways, so that the self-test is shown to tell them apart.
+    """
+
+    quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION
+    matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION
+    group_stream: bool = True  # False: '@' ignores group mode (one port's records, no address bytes)
+    records_per_cycle: int = RECORDS_PER_CYCLE  # 3 (API level, opensurgsim) or 1 (the Flock's rate)
+    status_word: str = "flock"  # "flock": the Flock guide's bit layout (p.111-112); "zero": always 0x0000
+    transmitter_on_at_power_on: bool = True  # False: nothing is measured until NEXT TRANSMITTER 0x30 0x00
+    fbb_config_busy_ns: int = FBB_CONFIG_BUSY_NS  # input ignored this long after FBB auto-config
+
+    def __post_init__(self) -> None:
+        if self.records_per_cycle not in (1, 3):
+            raise ValueError(f"records_per_cycle must be 1 or 3, got {self.records_per_cycle}")
+        if self.status_word not in ("flock", "zero"):
+            raise ValueError(f"status_word must be 'flock' or 'zero', got {self.status_word!r}")
+        QuaternionConvention(self.quaternion_convention)
+        MatrixConvention(self.matrix_convention)
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "quaternion_convention": QuaternionConvention(self.quaternion_convention).value,
+            "matrix_convention": MatrixConvention(self.matrix_convention).value,
+            "group_stream": self.group_stream,
+            "records_per_cycle": self.records_per_cycle,
+            "status_word": self.status_word,
+            "transmitter_on_at_power_on": self.transmitter_on_at_power_on,
+        }
 _NS_PER_S_X256 = 256_000_000_000  # 1 s in ns x 256 (the rate word is Hz x 256)
 
 ERR_INVALID_COMMAND = 6
@@ -73,16 +118,16 @@ class CycleClock:
     def __init__(self, origin_ns: int = 0) -> None:
         self.origin_ns = int(origin_ns)
 
-    def report_time_ns(self, k: int, rate_word: int) -> int:
-        return self.origin_ns + (k * _NS_PER_S_X256) // (RECORDS_PER_CYCLE * rate_word)
+    def report_time_ns(self, k: int, rate_word: int, per_cycle: int = RECORDS_PER_CYCLE) -> int:
+        return self.origin_ns + (k * _NS_PER_S_X256) // (per_cycle * rate_word)
 
-    def first_report_at_or_after(self, t_ns: int, rate_word: int) -> int:
+    def first_report_at_or_after(self, t_ns: int, rate_word: int, per_cycle: int = RECORDS_PER_CYCLE) -> int:
         """Smallest k whose report time is >= t_ns."""
         dt = t_ns - self.origin_ns
-        k = -((-dt * RECORDS_PER_CYCLE * rate_word) // _NS_PER_S_X256)
-        while self.report_time_ns(k, rate_word) < t_ns:  # integer-division rounding guard
+        k = -((-dt * per_cycle * rate_word) // _NS_PER_S_X256)
+        while self.report_time_ns(k, rate_word, per_cycle) < t_ns:  # integer-division rounding guard
             k += 1
-        while k > 0 and self.report_time_ns(k - 1, rate_word) >= t_ns:
+        while k > 0 and self.report_time_ns(k - 1, rate_word, per_cycle) >= t_ns:
             k -= 1
         return k
 
@@ -131,6 +176,7 @@ class _PortState:
     fmt: RecordFormat = RecordFormat.POSITION_ANGLES
     range_in: int = 36
     hemisphere: Hemisphere = Hemisphere.FORWARD
+    hemisphere_changed: Hemisphere | None = None  # set by CHANGE VALUE 0x16: the only value EXAMINE shows
     button: bool = False
 
 
@@ -159,11 +205,14 @@ class EmulatedUnit:
         model_id: str = DEFAULT_MODEL_ID,
         reset_settle_ns: int = 0,
         max_buffer_bytes: int = 1 << 20,
+        behaviour: DeviceBehaviour | None = None,
     ) -> None:
         if not 1 <= n_ports <= MAX_EMULATED_PORTS:
             raise ValueError(f"an emulated trakSTAR has 1..{MAX_EMULATED_PORTS} sensor ports, got {n_ports}")
         self.name = name
         self.n_ports = n_ports
+        self.behaviour = behaviour if behaviour is not None else DeviceBehaviour()
+        self._per_cycle = self.behaviour.records_per_cycle
         self.motion: MotionSource = motion if motion is not None else SyntheticMotion(max(n_ports, 1))
         sensors = tuple(motion_sensors) if motion_sensors is not None else tuple(range(n_ports))
         if len(sensors) != n_ports:
@@ -217,9 +266,13 @@ class EmulatedUnit:
         self.rate_word = self._default_rate_word
         self.group_mode = False
         self.active_ports = list(range(self.n_ports))
+        # group mode reports the ports that had a sensor at power-on or at the last FBB auto-config (a
+        # sensor pulled later stays in the report, with a zero pose)
+        self.group_ports = [q for q in range(self.n_ports) if self.attached[q]]
         self.streaming = False
         self.stream_port = 0
         self.sleeping = False
+        self.transmitter_running = self.behaviour.transmitter_on_at_power_on
         self._fatal = 0
         self._error: tuple[int, int] | None = None
         self._params: dict[int, bytes] = {}
@@ -243,12 +296,17 @@ class EmulatedUnit:
 
     @property
     def report_period_ns(self) -> float:
-        return _NS_PER_S_X256 / (RECORDS_PER_CYCLE * self.rate_word)
+        return _NS_PER_S_X256 / (self._per_cycle * self.rate_word)
+
+    @property
+    def measuring(self) -> bool:
+        """The transmitter runs and the unit produces poses (not asleep, no fatal error)."""
+        return self.transmitter_running and not self.sleeping and not self._fatal
 
     def _set_rate_word(self, word: int, now_ns: int) -> None:
         self.rate_word = word
         if self.streaming:
-            self._next_k = self.cycle_clock.first_report_at_or_after(now_ns, word)
+            self._next_k = self.cycle_clock.first_report_at_or_after(now_ns, word, self._per_cycle)
 
     # ----------------------------------------------------------------------------------------------
     # fault injection (immediate); FaultPlan events call the same methods
@@ -367,7 +425,7 @@ class EmulatedUnit:
         with self._lock:
             if not self.streaming or not self.connected:
                 return None
-            return self.cycle_clock.report_time_ns(self._next_k, self.rate_word)
+            return self.cycle_clock.report_time_ns(self._next_k, self.rate_word, self._per_cycle)
 
     def _time(self, now_ns: int | None) -> int:
         if now_ns is None:
@@ -391,8 +449,9 @@ class EmulatedUnit:
             return
         rw = self.rate_word
         cc = self.cycle_clock
+        per_cycle = self._per_cycle
         while True:
-            t = cc.report_time_ns(self._next_k, rw)
+            t = cc.report_time_ns(self._next_k, rw, per_cycle)
             if t > now_ns:
                 break
             self._next_k += 1
@@ -411,7 +470,7 @@ class EmulatedUnit:
             if self._silent_until == -1 or slot < self._silent_until:
                 return
             self._silent_until = None
-        if self._fatal or self.sleeping or t_ns < self._settle_until_ns:
+        if not self.measuring or t_ns < self._settle_until_ns:
             return
         drop = False
         if self._drop_next:
@@ -422,7 +481,10 @@ class EmulatedUnit:
         if drop:
             self.reports_dropped += 1
             return
-        report = self._report_bytes(t_ns, None if self.group_mode else self.stream_port)
+        if self.group_mode and self.behaviour.group_stream:
+            report = self._report_bytes(t_ns, None)
+        else:  # no group mode, or a unit that ignores it while streaming: one port, no address bytes
+            report = self._report_bytes(t_ns, self.stream_port, group=False)
         if not report:
             return
         if self._garbage_until is not None:
@@ -494,22 +556,23 @@ class EmulatedUnit:
                 self._error = (ERR_SATURATED, p + 1)
                 return
 
-    def _report_bytes(self, t_ns: int, port: int | None) -> bytes:
-        """One report: the record of ``port``, or (port None, group mode) of every active port."""
-        ports = self.active_ports if port is None else [port]
+    def _report_bytes(self, t_ns: int, port: int | None, group: bool | None = None) -> bytes:
+        """One report: the record of ``port``, or (port None, group mode) of every attached port."""
+        group = self.group_mode if group is None else group
+        ports = self.group_ports if port is None else [port]
         self._assert_conditions(ports)
         self.records_sent += len(ports)
         t_motion = t_ns - self.cycle_clock.origin_ns
         row = self.motion.row_index(t_motion)
         if row is not None:  # a recording repeats each row for several reports: reuse the bytes
-            key = (row, port)
+            key = (row, port, group)
             if self._report_cache_version != self._config_version:
                 self._report_cache.clear()
                 self._report_cache_version = self._config_version
             cached = self._report_cache.get(key)
             if cached is not None:
                 return cached
-        report = b"".join(self._record_bytes(p, t_motion, row, self.group_mode) for p in ports)
+        report = b"".join(self._record_bytes(p, t_motion, row, group) for p in ports)
         if row is not None:
             if len(self._report_cache) > 100_000:
                 self._report_cache.clear()
@@ -521,13 +584,16 @@ class EmulatedUnit:
         zero = not (self.attached[port] and self.transmitter_attached)
         sensor = self.motion_sensors[port]
         key = (sensor, row, ps.fmt, ps.range_in, ps.button, zero) if row is not None or zero else None
+        b = self.behaviour
         body = self._encode_cache.get(key) if key is not None else None
         if body is None:
             if zero:
                 pose = Pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             else:
                 pose = self.motion.pose(sensor, t_motion_ns)
-            words = quantize_words(ps.fmt, position_mm=pose.position_mm, angles_deg=pose.angles_deg, range_in=ps.range_in)
+            words = quantize_words(ps.fmt, position_mm=pose.position_mm, angles_deg=pose.angles_deg,
+                                   range_in=ps.range_in, quaternion_convention=b.quaternion_convention,
+                                   matrix_convention=b.matrix_convention)
             body = pack_words(words, button=0 if ps.button else None)
             if key is not None:
                 if len(self._encode_cache) > 200_000:
@@ -558,6 +624,10 @@ class EmulatedUnit:
             args = bytes(buf[j + 1 : j + 1 + need])
             i = j + 1 + need
             if port is not None and port >= self.n_ports:
+                if port < MAX_EMULATED_PORTS and b == Command.EXAMINE_VALUE and args[:1] == bytes(
+                        (Param.SENSOR_SERIAL_NUMBER,)):
+                    self._emit(commands.encode_serial_number(0))  # a trakSTAR's empty port: serial 0
+                    continue
                 self._error = (ERR_NO_FBB_RESPONSE, port + 1)
                 continue
             self._execute(b, port, args, now_ns)
@@ -578,7 +648,7 @@ class EmulatedUnit:
             need = 1 + CHANGE_SIZES.get(buf[j + 1], 0)
         elif cmd == Command.HEMISPHERE:
             need = 2
-        elif cmd == Command.BUTTON_MODE:
+        elif cmd in (Command.BUTTON_MODE, Command.NEXT_TRANSMITTER):
             need = 1
         else:
             need = 0
@@ -595,7 +665,7 @@ class EmulatedUnit:
             return
         if cmd == Command.POINT:
             self.streaming = False
-            if self._fatal or self.sleeping:
+            if not self.measuring:
                 return
             p = None if (self.group_mode and port is None) else (port if port is not None else 0)
             self._emit(self._report_bytes(now_ns, p))
@@ -604,13 +674,15 @@ class EmulatedUnit:
                 return
             self.streaming = True
             self.stream_port = port if port is not None else 0
-            self._next_k = self.cycle_clock.first_report_at_or_after(now_ns, self.rate_word)
+            self._next_k = self.cycle_clock.first_report_at_or_after(now_ns, self.rate_word, self._per_cycle)
         elif cmd == Command.STOP_STREAM:
             self.streaming = False
         elif cmd == Command.RUN:
             self.sleeping = False
         elif cmd == Command.SLEEP:
             self.sleeping = True
+        elif cmd == Command.NEXT_TRANSMITTER:
+            self.transmitter_running = args[0] != 0xFF
         elif cmd == Command.RESET:
             hw = (self.attached, self.saturated, self.transmitter_attached)
             self._power_on(now_ns)
@@ -646,7 +718,7 @@ class EmulatedUnit:
             return RESPONSE_SIZES.get(args[0], 1)
         if cmd == Command.BUTTON_READ:
             return 1
-        ports = self.active_ports if (self.group_mode and port is None) else [port or 0]
+        ports = self.group_ports if (self.group_mode and port is None) else [port or 0]
         ps = self._ports[ports[0]]
         from drivers.trakstar.decoder import record_size
 
@@ -662,20 +734,20 @@ class EmulatedUnit:
         if p is Param.STATUS:
             if port is None:
                 self._assert_conditions(self.active_ports)
-            err = bool(self._fatal) or self._error is not None
-            if port is not None:
-                err = err or not self.attached[port] or self.saturated[port] or not self.transmitter_attached
+                err = bool(self._fatal) or self._error is not None
+            else:  # a port's own word: its own conditions (the Flock keeps one status word per Bird)
+                err = bool(self._fatal) or not self.attached[port] or self.saturated[port] or not self.transmitter_attached
             sw = StatusWord.build(
                 streaming=self.streaming,
                 fmt=ps.fmt,
                 sleeping=self.sleeping,
-                running=not self.sleeping and not self._fatal,
+                running=self.measuring,
                 error=err,
                 master=port in (None, 0),
             )
-            out = commands.encode_status_word(sw)
+            out = commands.encode_status_word(sw) if self.behaviour.status_word == "flock" else bytes(2)
         elif p is Param.REVISION:
-            out = bytes((71, 3))
+            out = commands.encode_revision(*REVISION)
         elif p is Param.CRYSTAL_SPEED:
             out = commands.encode_word(40)
         elif p is Param.POSITION_SCALING:
@@ -689,17 +761,21 @@ class EmulatedUnit:
                 code, addr = self._fatal, self._error[1] if self._error else 0
             elif self._error is not None:
                 self._error = None  # reading a warning clears it
+            # the expanded byte: the slave address for error 13, factory diagnostics otherwise (guide p.121);
+            # the emulator puts the port there too, which a driver must not read as an address
             out = bytes((code,)) if p is Param.ERROR_CODE else bytes((code, addr))
         elif p is Param.MODEL_ID:
             out = commands.encode_model_id(self.model_id)
         elif p is Param.FBB_ADDRESS:
             out = bytes(((port or 0) + 1,))
         elif p is Param.HEMISPHERE:
-            out = commands.encode_word(int(ps.hemisphere))
+            # guide p.123 note 3: only a value CHANGEd by CHANGE VALUE can be EXAMINEd ('L' sets it unseen)
+            shown = ps.hemisphere_changed if ps.hemisphere_changed is not None else Hemisphere.FORWARD
+            out = commands.encode_word(int(shown))
         elif p is Param.BIRD_SERIAL_NUMBER:
             out = commands.encode_serial_number(self.serial_number)
-        elif p is Param.SENSOR_SERIAL_NUMBER:
-            out = commands.encode_serial_number(self.sensor_serials[port or 0])
+        elif p is Param.SENSOR_SERIAL_NUMBER:  # 0 without a sensor: how trakSTAR drivers detect presence
+            out = commands.encode_serial_number(self.sensor_serials[port or 0] if self.attached[port or 0] else 0)
         elif p is Param.TRANSMITTER_SERIAL_NUMBER:
             out = commands.encode_serial_number(self.transmitter_serial if self.transmitter_attached else 0)
         elif p is Param.GROUP_MODE:
@@ -710,7 +786,7 @@ class EmulatedUnit:
                 attached, self.n_ports, running=not self.sleeping and not self._fatal, transmitter=self.transmitter_attached
             )
         elif p is Param.FBB_AUTO_CONFIG:
-            out = bytes((0, len(self.active_ports), 0, 0, 0))  # layout unverified (see commands.Param)
+            out = bytes((0, len(self.group_ports), 0, 0, 0))  # layout unverified (see commands.Param)
         else:
             out = self._params.get(p, bytes(RESPONSE_SIZES[p]))
         assert len(out) == RESPONSE_SIZES[p], (p, out)
@@ -739,11 +815,16 @@ class EmulatedUnit:
         elif p is Param.GROUP_MODE:
             self.group_mode = bool(data[0])
         elif p is Param.FBB_AUTO_CONFIG:
-            n = data[0]
-            if not 1 <= n <= self.n_ports:
+            # the unit re-reads its bus: every port back to POSITION/ANGLES, no button (flock.c resets its
+            # cached formats after it), and it takes 600 ms (guide p.130) during which input is lost
+            if data[0] > MAX_EMULATED_PORTS:
                 self._error = (ERR_NO_SENSORS, 0)
                 return
-            self.active_ports = list(range(n))
+            for ps in self._ports:
+                ps.fmt = RecordFormat.POSITION_ANGLES
+                ps.button = False
+            self.group_ports = [q for q in range(self.n_ports) if self.attached[q]]
+            self._settle_until_ns = max(self._settle_until_ns, now_ns + self.behaviour.fbb_config_busy_ns)
         elif p is Param.HEMISPHERE:
             try:
                 h = Hemisphere(commands.parse_word(data))
@@ -752,6 +833,7 @@ class EmulatedUnit:
                 return
             for q in self._ports_for(port):
                 self._ports[q].hemisphere = h
+                self._ports[q].hemisphere_changed = h
         else:
             self._params[p] = bytes(data)
 

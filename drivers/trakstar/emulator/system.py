@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 
-from drivers.trakstar.emulator.device import CycleClock, EmulatedUnit, FaultPlan
+from drivers.trakstar.emulator.device import CycleClock, DeviceBehaviour, EmulatedUnit, FaultPlan
 from drivers.trakstar.motion import MotionSource, SyntheticMotion
 
 __all__ = ["EmulatedSystem"]
@@ -29,6 +29,7 @@ class EmulatedSystem:
         clock: Callable[[], int] | None = None,
         origin_ns: int | None = None,
         faults: Sequence[FaultPlan | None] | None = None,
+        behaviour: DeviceBehaviour | None = None,
     ) -> None:
         if n_units < 1:
             raise ValueError(f"n_units must be >= 1, got {n_units}")
@@ -54,9 +55,10 @@ class EmulatedSystem:
                     cycle_clock=self.cycle_clock,
                     clock=clock,
                     faults=faults[u] if faults is not None else None,
+                    behaviour=behaviour,
                     name=f"unit{u}",
                     serial_number=1001 + u,
-                    transmitter_serial=5001 if u == 0 else 0,
+                    transmitter_serial=5001 + u,  # each trakSTAR drives its own transmitter
                 )
             )
             first += n

@@ -46,7 +46,8 @@ LIBUSB_ERROR_PIPE = -9
 _FAMILY_PRODUCT = {
     (0x04B4, 0x1005): "trakSTAR",
     (0x04B4, 0x1003): "medSAFE",
-    (0x21E2, 0x1005): "driveBAY2",
+    (0x21E2, 0x1003): "medSAFE",
+    (0x21E2, 0x1005): "trakSTAR",
     (0x21E2, 0x1008): "driveBAY2",
 }
 
@@ -143,6 +144,12 @@ class EmulatedUsbDevice:
     preconfigured: bool = False
     set_configuration_errno: int | None = None
     claim_errno: int | None = None  # make claiming interface 0 fail (EACCES: no permission, EBUSY: in use)
+    # bulk IN 0x86 halted at enumeration (every public driver clears it at open: trakstar_ros and
+    # atc3dg-linux call usb_clear_halt(handle, 0x86)); a halted endpoint answers EPIPE until cleared
+    in_halted_at_open: bool = False
+    in_halted: bool = False
+    clear_halt_calls: int = 0
+    altsetting_calls: int = 0
     manufacturer: str = "Ascension Technology Corporation"
     # state
     plugged: bool = True
@@ -158,6 +165,7 @@ class EmulatedUsbDevice:
     def __post_init__(self) -> None:
         if self.preconfigured:
             self.configuration = 1
+        self.in_halted = self.in_halted_at_open
 
     @property
     def product(self) -> str:
@@ -188,6 +196,7 @@ class EmulatedUsbDevice:
             self.generation += 1
             self.address = self.address % 127 + 1
             self.configuration = 1 if self.preconfigured else 0
+            self.in_halted = self.in_halted_at_open
             replug = getattr(self.unit, "replug", None)
             if callable(replug) and not getattr(self.unit, "connected", True):
                 replug(self.clock())
@@ -324,7 +333,10 @@ class EmulatedUsbBackend(usb.backend.IBackend):
         return self._live(dev_handle, "get_configuration").configuration
 
     def set_interface_altsetting(self, dev_handle: _Handle, intf: int, altsetting: int) -> None:
-        self._live(dev_handle, "set_interface_altsetting")
+        dev = self._live(dev_handle, "set_interface_altsetting")
+        if (intf, altsetting) != (0, 0):
+            raise usb.core.USBError("Entity not found", -5, errno.ENOENT)
+        dev.altsetting_calls += 1
 
     def claim_interface(self, dev_handle: _Handle, intf: int) -> None:
         dev = self._live(dev_handle, "claim_interface")
@@ -341,7 +353,10 @@ class EmulatedUsbBackend(usb.backend.IBackend):
         dev.claimed.discard(intf)
 
     def clear_halt(self, dev_handle: _Handle, ep: int) -> None:
-        self._live(dev_handle, "clear_halt")
+        dev = self._live(dev_handle, "clear_halt")
+        dev.clear_halt_calls += 1
+        if ep == EP_IN:
+            dev.in_halted = False
 
     def reset_device(self, dev_handle: _Handle) -> None:
         self._live(dev_handle, "reset_device")
@@ -396,6 +411,8 @@ class EmulatedUsbBackend(usb.backend.IBackend):
         if ep != EP_IN:
             raise usb.core.USBError(f"Pipe error (no IN endpoint 0x{ep:02x})", LIBUSB_ERROR_PIPE, errno.EPIPE)
         dev = handle_dev = self._live(dev_handle, "bulk_read")
+        if dev.in_halted:
+            raise usb.core.USBError("Pipe error (endpoint 0x86 halted)", LIBUSB_ERROR_PIPE, errno.EPIPE)
         clock = handle_dev.clock
         deadline_ns = clock() + max(1, timeout) * 1_000_000
         while True:
