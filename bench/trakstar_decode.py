@@ -12,8 +12,13 @@ Prints one JSON object:
                      the same with 45-byte chunks: one report of 3 group-mode records per feed, what a
                      USB bulk read delivers from a streaming unit (the decoder's fast path)
 
+  by_format          records/s (64-byte chunks and one report per chunk) and the live CPU share for
+                     POSITION/ANGLES (the service's default format since 0.2) and POSITION/QUATERNION,
+                     measured in the same run
+
 The bytes come from the emulator driven by a real recording (../shared/data/trakstar, else the trimmed
-copy in fixtures/trakstar), rate 240 Hz (720 reports/s), format POSITION/QUATERNION, on a virtual clock.
+copy in fixtures/trakstar), rate 240 Hz (720 reports/s), format POSITION/QUATERNION unless said, on a
+virtual clock.
 """
 
 from __future__ import annotations
@@ -46,20 +51,20 @@ def _motion() -> CsvMotion:
     return CsvMotion(shared if shared.exists() else ROOT / "fixtures" / "trakstar" / "six-sensors-head.csv")
 
 
-def generate() -> tuple[list[bytes], str]:
+def generate(fmt: RecordFormat = FMT) -> tuple[list[bytes], str]:
     motion = _motion()
     system = EmulatedSystem(2, 3, rate_hz=RATE_HZ, motion=motion)
     streams = []
     for unit in system.units:
-        unit.receive(commands.select_format(FMT) + commands.set_group_mode(True) + commands.stream(), 0)
+        unit.receive(commands.select_format(fmt) + commands.set_group_mode(True) + commands.stream(), 0)
         streams.append(unit.read(1 << 24, SECONDS * 1_000_000_000 - 1))
     return streams, motion.path.name
 
 
-def bench_decode(streams: list[bytes], chunk: int, repeats: int = 3) -> float:
+def bench_decode(streams: list[bytes], chunk: int, repeats: int = 3, fmt: RecordFormat = FMT) -> float:
     best = 0.0
     for _ in range(repeats):
-        decoders = [RecordDecoder(FMT, unit=u, group_mode=True, ports=PORTS) for u in range(2)]
+        decoders = [RecordDecoder(fmt, unit=u, group_mode=True, ports=PORTS) for u in range(2)]
         n = 0
         t0 = time.thread_time()
         for u, data in enumerate(streams):
@@ -139,6 +144,14 @@ def main() -> int:
     per_chunk = {str(c): round(bench_decode(streams, c)) for c in (15, 45, 64, 512, 4096)}
     pty = max((bench_pty(streams) for _ in range(3)), key=lambda r: r["records_per_s"])  # wall time: best of 3
     rps = per_chunk["64"]
+    by_format = {}
+    for fmt in (RecordFormat.POSITION_ANGLES, RecordFormat.POSITION_QUATERNION):
+        fstreams, _ = generate(fmt)
+        report_bytes = 3 * (2 * {RecordFormat.POSITION_ANGLES: 6, RecordFormat.POSITION_QUATERNION: 7}[fmt] + 1)
+        r64 = bench_decode(fstreams, 64, fmt=fmt)
+        one = bench_decode(fstreams, report_bytes, fmt=fmt)
+        by_format[fmt.name] = {"records_per_s_64B": round(r64), "records_per_s_one_report_per_chunk": round(one),
+                               "live_cpu_fraction_one_report_per_chunk": round(LIVE_RECORDS_PER_S / one, 4)}
     result = {
         "records_per_s": rps,
         "records_per_s_pty": round(pty["records_per_s"]),
@@ -147,6 +160,7 @@ def main() -> int:
         "pty_reader_cpu_us_per_record": round(pty["reader_cpu_s"] / pty["records"] * 1e6, 2),
         "records_per_s_one_report_per_chunk": per_chunk["45"],
         "live_cpu_fraction_one_report_per_chunk": round(LIVE_RECORDS_PER_S / per_chunk["45"], 4),
+        "by_format": by_format,
         "setup": {
             "sensors": "2 units x 3 sensors, group mode",
             "format": FMT.name,

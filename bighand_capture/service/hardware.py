@@ -132,7 +132,7 @@ class HardwareTrackerSource(TrackerSource):
         # re-opened after a failure: the decoders and the reads not yet returned carry on (the recording's raw
         # stream goes on too, and replay decodes it as one stream)
         try:
-            self._tracker = Tracker(specs, sensors, on_raw=self._tap)
+            self._tracker = Tracker(specs, sensors, on_raw=self._tap, options=self.tracker_options())
             self._tracker.start()
         except TransportError as exc:
             raise DeviceNotFound(f"tracker: {exc}") from exc
@@ -140,11 +140,26 @@ class HardwareTrackerSource(TrackerSource):
             raise DeviceError(f"tracker: {exc}") from exc
 
     def _conventions_of(self, unit: int) -> tuple[Any, Any] | None:
-        """The conventions the driver configured ``unit`` with (after its self-test), once connected."""
+        """The conventions the driver configured ``unit`` with (after its self-test), once connected.
+
+        A unit the self-test moved to POINT polling (group-mode streaming does not deliver on it) is
+        refused: its reads are single records without address bytes, which this source and replay do not
+        decode yet (the driver's own ``Tracker`` reads such a unit)."""
         unit_stats = getattr(self._tracker, "unit_stats", None)  # test doubles of the driver may have none
         stats = unit_stats() if unit_stats is not None else []
         cfg = stats[unit].config if unit < len(stats) else None
+        if cfg is not None and cfg.mode != "stream":
+            raise DeviceError(f"tracker unit {unit}: group-mode streaming does not deliver on this unit (first-contact "
+                              "self-test) and recording a polled unit is not supported yet; run `bighand-capture "
+                              "devices --selftest` and send its report (docs/HARDWARE.md)")
         return (cfg.quaternion_convention, cfg.matrix_convention) if cfg is not None else None
+
+    def tracker_options(self) -> Any:
+        """The driver's options: the periodic health check (saturation and lost sensors reach the records
+        only through it) every ``tracker.health_check_interval_s``."""
+        from drivers.trakstar.tracker import TrackerOptions
+
+        return TrackerOptions(health_check_interval_s=self.config.tracker.health_check_interval_s or None)
 
     def _decode(self, unit: int, host_ns: int, data: bytes,
                 sent: list[tuple[int, bytes]]) -> TrackerChunk:

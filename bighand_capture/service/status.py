@@ -129,6 +129,14 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
                 f"devices.{name}.rate", f"{name} at {got:.1f} Hz, expected {exp:.1f} Hz")
         if dev.get("reconnects"):
             add(AMBER, f"devices.{name}.reconnects", f"{name} reconnected {dev['reconnects']} time(s)")
+        for u in range(8):  # a hardware tracker's units: the first-contact self-test (docs/HARDWARE.md)
+            if dev.get(f"unit{u}_conventions_unknown"):
+                add(RED, f"devices.{name}.unit{u}.conventions",
+                    f"{name} unit {u}: the self-test could not tell how it sends orientations; its records get "
+                    "no annotation (hold the sensors still and replug, or pin tracker.quaternion_convention)")
+            if dev.get(f"unit{u}_selftest") == "problems":
+                add(AMBER, f"devices.{name}.unit{u}.selftest",
+                    f"{name} unit {u}: the self-test found problems (`bighand-capture devices --selftest`)")
         recent = dev.get("drops_recent", dev.get("drops"))
         if recent:
             add(AMBER, f"devices.{name}.drops", f"{name} lost {recent} record(s)/frame(s) in the last 10 s "

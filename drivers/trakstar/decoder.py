@@ -27,7 +27,9 @@ Orientation conventions (sources in ``docs/HARDWARE.md`` and the enums' docstrin
   normalisation.
 
 Validation: a record is emitted only when its phasing is right, its group address names a configured
-port, elevation is within +-90 deg, matrix rows and quaternions have (near) unit norm. Anything else is
+port and continues the port sequence (a skip with no bytes lost before it is a corrupt address byte),
+elevation is within +-90 deg, matrix rows are (near) orthonormal and right-handed, and quaternions have
+(near) unit norm. Anything else is
 bytes discarded: the decoder resynchronises at the next byte with bit 7 set, counts one phase error per
 discarded run, advances the unit's report counter by the whole records the run held and sets
 ``SensorFlags.RECORDS_LOST_BEFORE`` on the next record. The result does not depend on how the stream
@@ -113,6 +115,8 @@ _UNIT_PER_WORD = 1.0 / 32768.0  # exact in binary
 _MAX_ELEVATION_WORD = 16384  # 90 deg
 _NORM2_MIN = 0.81  # |v| >= 0.9
 _NORM2_MAX = 1.21  # |v| <= 1.1
+_MAX_ROW_DOT = 0.05  # |row_i . row_j| of a matrix record (a rotation's are 0)
+_MIN_DET = 0.5  # det of a matrix record (a rotation's is 1)
 _PHASE_RE = re.compile(rb"[\x80-\xff]")
 _ORIGIN = (0.0, 0.0, 0.0)
 
@@ -480,6 +484,14 @@ def _make_orientation_decoder(layout: _Layout, quaternion_convention: Quaternion
             ):
                 if not _NORM2_MIN <= n2 <= _NORM2_MAX:
                     return None
+            # rows of a rotation are orthogonal and right-handed: a bit-flipped word breaks that even
+            # where the row lengths still pass (the 14-bit grid keeps a true rotation within ~1e-3)
+            if (abs(r00 * r10 + r01 * r11 + r02 * r12) > _MAX_ROW_DOT
+                    or abs(r00 * r20 + r01 * r21 + r02 * r22) > _MAX_ROW_DOT
+                    or abs(r10 * r20 + r11 * r21 + r12 * r22) > _MAX_ROW_DOT
+                    or r00 * (r11 * r22 - r12 * r21) - r01 * (r10 * r22 - r12 * r20)
+                    + r02 * (r10 * r21 - r11 * r20) < _MIN_DET):
+                return None
             t = r00 + r11 + r22
             big = max(t, r00, r11, r22)
             if big == t:
@@ -891,6 +903,11 @@ class RecordDecoder:
             if group:
                 gi = nxt + ((slot - nxt) % nports)
                 if gi != nxt and self._started:
+                    if not lost:
+                        # the address skips ports with no byte lost before it: the address byte itself is
+                        # corrupt (a serial line has no CRC), not a record lost: an impossible value
+                        self.invalid_records += 1
+                        break
                     lost = True
                     self.records_lost += gi - nxt
                 counter = gi // nports

@@ -68,6 +68,13 @@ _log = logging.getLogger(__name__)
 
 _ZERO_POSITION = (0.0, 0.0, 0.0)
 
+def _event_level(kind: EventKind, routine: bool) -> int:
+    """The log level of an event: routine ones (a planned health check's gap) at DEBUG."""
+    if routine:
+        return logging.DEBUG
+    return logging.ERROR if kind == "failed" else logging.INFO if kind in ("connected", "selftest") else logging.WARNING
+
+
 FORMAT_NEEDS: dict[RecordFormat, tuple[str, ...]] = {
     RecordFormat.MATRIX: ("matrix",), RecordFormat.POSITION_MATRIX: ("matrix",),
     RecordFormat.QUATERNION: ("quaternion",), RecordFormat.POSITION_QUATERNION: ("quaternion",),
@@ -531,7 +538,7 @@ class _UnitRunner:
         self.stats.reconnects += 1
         self.stream_gap("reconnected")
 
-    def stream_gap(self, what: str) -> None:
+    def stream_gap(self, what: str, *, routine: bool = False) -> None:
         """A new stream begins: continue the counter across the gap, flag the next record, report."""
         now = self.spec.clock_ns()
         cfg = self.config
@@ -547,7 +554,7 @@ class _UnitRunner:
         self.tracker.emit("gap", self.index,
                           f"unit {self.index}: {what}; gap of {gap_ns / 1e6:.1f} ms since the last record "
                           f"(about {skipped - 1} reports lost); next record flagged AFTER_RECONNECT",
-                          gap_ns=gap_ns)
+                          gap_ns=gap_ns, routine=routine)
 
     def stream_once(self, opts: TrackerOptions) -> None:
         unit = self.unit
@@ -572,7 +579,7 @@ class _UnitRunner:
             if self.health_changed(records):
                 self.probe_and_restart("a sensor's pose dropped to or came back from zero", records)
             elif interval is not None and now - self.last_probe_ns >= interval * 1e9:
-                self.probe_and_restart("periodic health check", records)
+                self.probe_and_restart("periodic health check", records, quick=True)
             else:
                 self.deliver(records)
         else:
@@ -605,16 +612,27 @@ class _UnitRunner:
                 return True
         return False
 
-    def probe_and_restart(self, reason: str, held: list[TrackerRecord]) -> None:
+    def probe_and_restart(self, reason: str, held: list[TrackerRecord], *, quick: bool = False) -> None:
         """Stop the stream, read the unit's health, deliver ``held`` flagged by it, stream again.
 
         ``held`` are the records that prompted the probe: they leave with the flags the probe found.
-        Costs a gap of a few reports, reported like a reconnect gap. A fatal code raises.
+        Costs a gap (stop, drain, EXAMINEs, restart; ``bench/health_probe.py`` measures it), reported like
+        a reconnect gap. ``quick`` (the periodic check): only the error code is read when it is 0 and the
+        unit was healthy before (one answer instead of a dozen); anything else reads the full health. A
+        fatal code raises.
         """
         unit = self.unit
         assert unit is not None
         unit.stop_streaming()
-        health = unit.health()
+        first = unit.error_code()
+        before = self.stats.health
+        if quick and first[0] == 0 and before is not None and before.error is None:
+            self.last_probe_ns = self.spec.clock_ns()
+            self.deliver(held)
+            unit.start_streaming()
+            self.stream_gap(f"stream restarted after a health probe ({reason}: no error)", routine=True)
+            return
+        health = unit.health(first_error=first)
         self.last_probe_ns = self.spec.clock_ns()
         if health.error is not None and health.error.fatal:
             self.deliver(held)
@@ -803,11 +821,11 @@ class Tracker:
     # -- internal --------------------------------------------------------------------------------
 
     def emit(self, kind: EventKind, unit: int, message: str, *, error: BaseException | None = None,
-             gap_ns: int | None = None) -> None:
+             gap_ns: int | None = None, routine: bool = False) -> None:
+        """Record and log an event; ``routine`` ones (a planned health check's gap) are logged at DEBUG."""
         clock = self._runners[unit].spec.clock_ns if unit < len(self._runners) else time.monotonic_ns
         event = TrackerEvent(kind=kind, unit=unit, host_ns=clock(), message=message, error=error, gap_ns=gap_ns)
-        level = logging.ERROR if kind == "failed" else logging.WARNING if kind != "connected" else logging.INFO
-        _log.log(level, "%s", message)
+        _log.log(_event_level(kind, routine), "%s", message)
         with self._events_lock:
             self._events.append(event)
         if self.on_event is not None:
@@ -875,10 +893,10 @@ class UnitReader:
         return None
 
     def emit(self, kind: EventKind, unit: int, message: str, *, error: BaseException | None = None,
-             gap_ns: int | None = None) -> None:
+             gap_ns: int | None = None, routine: bool = False) -> None:
         event = TrackerEvent(kind=kind, unit=unit, host_ns=self._runner.spec.clock_ns(), message=message,
                              error=error, gap_ns=gap_ns)
-        _log.log(logging.INFO if kind == "connected" else logging.WARNING, "%s", message)
+        _log.log(_event_level(kind, routine), "%s", message)
         self.events.append(event)
         if self.on_event is not None:
             self.on_event(event)

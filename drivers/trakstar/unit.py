@@ -511,10 +511,14 @@ class TrakstarUnit:
         """The 0-based ports with a sensor plugged in (non-zero sensor serial number)."""
         return tuple(p for p, serial in self.sensor_serials().items() if serial)
 
-    def health(self) -> UnitHealth:
-        """Status word, pending error code and port states, decoded (reading the error clears it)."""
+    def health(self, first_error: tuple[int, int | None] | None = None) -> UnitHealth:
+        """Status word, pending error code and port states, decoded (reading the error clears it).
+
+        ``first_error``: an error code the caller has just read (``error_code()``), so that reading it
+        here again does not lose a warning that the first read cleared.
+        """
         status = self.status()
-        code, address = self.error_code()
+        code, address = first_error if first_error is not None else self.error_code()
         earlier = None
         if code and not error_info(code).fatal:
             # A warning stays pending until read, so the first read may describe a condition that has

@@ -29,6 +29,7 @@ from bighand_capture.service.hardware import HardwareTrackerSource
 from bighand_capture.service.replay import replay_recording
 from drivers.depth.fake_v4l2 import FakeCamera, FakeFrame, FakeV4L2
 from drivers.trakstar.decoder import RecordDecoder, encode_record
+from drivers.trakstar.emulator import DeviceBehaviour
 from drivers.trakstar.emulator.system import EmulatedSystem
 from drivers.trakstar.motion import HeldMotion, SyntheticMotion
 from drivers.trakstar.emulator.usb_backend import (
@@ -36,7 +37,7 @@ from drivers.trakstar.emulator.usb_backend import (
     EmulatedUsbDevice,
     RealClock,
 )
-from drivers.trakstar.types import RecordFormat, SensorFlags
+from drivers.trakstar.types import MatrixConvention, QuaternionConvention, RecordFormat, SensorFlags
 from tests.e2e.conftest import wait_for
 
 RATE_HZ = 80  # measurement rate: 240 reports/s per sensor (keeps two Python-emulated units cheap)
@@ -89,15 +90,19 @@ def depth_frames(n: int) -> list[FakeFrame]:
     return [FakeFrame(depth=images[i % 2]) for i in range(n)]
 
 
-@pytest.fixture
-def usb_units() -> EmulatedUsbBackend:
+@pytest.fixture(params=[DeviceBehaviour(), DeviceBehaviour(quaternion_convention=QuaternionConvention.HAMILTON,
+                                                             matrix_convention=MatrixConvention.TRANSPOSED)],
+                ids=["public-record", "hamilton-transposed"])
+def usb_units(request: pytest.FixtureRequest) -> EmulatedUsbBackend:
     # held still for the service's first-contact self-test, then moving (tracker.quaternion_convention
     # is "auto": the annotations depend on what the self-test finds)
-    system = EmulatedSystem(2, (4, 2), origin_ns=time.monotonic_ns(),
+    system = EmulatedSystem(2, (4, 2), origin_ns=time.monotonic_ns(), behaviour=request.param,
                             motion=HeldMotion(SyntheticMotion(6), hold_ns=15_000_000_000))
     devices = [EmulatedUsbDevice(system.units[i], f"DEMO-UNIT-{i}", clock=RealClock(), address=2 + i,
                                  port_numbers=(i + 1,)) for i in range(2)]
-    return EmulatedUsbBackend(devices)
+    backend = EmulatedUsbBackend(devices)
+    backend.behaviour = request.param  # type: ignore[attr-defined]  # what the self-test must find
+    return backend
 
 
 @pytest.fixture
@@ -149,7 +154,9 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
     assert dev["unit0_state"] == "streaming" and dev["unit1_state"] == "streaming"
     # the self-test ran at first contact and found what the emulator sends (the public record's default)
     assert dev["unit0_selftest"] == "ok" and dev["unit1_selftest"] == "ok", dev
-    assert dev["unit0_quaternion_convention"] == "conjugate" == dev["unit1_quaternion_convention"]
+    want = usb_units.behaviour
+    assert dev["unit0_quaternion_convention"] == want.quaternion_convention.value == dev["unit1_quaternion_convention"]
+    assert dev["unit0_matrix_convention"] == want.matrix_convention.value == dev["unit1_matrix_convention"]
     assert st["devices"][1]["state"] == "streaming"
     path = Path(summary["files"][0])
     report = inspect_recording([path])
@@ -174,8 +181,8 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
     reader = RecordingReader(path)
     reader.load_head()
     meta = reader.metadata["session"]
-    assert meta["device.tracker.unit0.quaternion_convention"] == "conjugate"
-    assert json.loads(meta["device.tracker.unit1.selftest"])["quaternion_convention"] == "conjugate"
+    assert meta["device.tracker.unit0.quaternion_convention"] == want.quaternion_convention.value
+    assert json.loads(meta["device.tracker.unit1.selftest"])["matrix_convention"] == want.matrix_convention.value
 
 
 # -- the decoder restart at a recording's boundary, deterministic (no threads, no devices) ----------------

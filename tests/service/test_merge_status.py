@@ -87,3 +87,12 @@ def test_dashboard_renders_every_section() -> None:
         assert word in text, word
     # and a status with nothing yet (service just started) renders too
     Console(file=io.StringIO(), width=100).print(render({"service": {"state": "starting"}}))
+
+
+def test_a_unit_whose_self_test_could_not_settle_its_conventions_is_red() -> None:
+    hw = {"name": "tracker", "state": "streaming", "rate_hz": 720.0, "expected_hz": 720.0, "drops": 0,
+          "reconnects": 0, "unit0_selftest": "ok", "unit0_conventions_unknown": False,
+          "unit1_selftest": "problems", "unit1_conventions_unknown": True}
+    keys = {a["key"]: a["level"] for a in assess(_status(devices=[hw]))}
+    assert keys["devices.tracker.unit1.conventions"] == RED and keys["devices.tracker.unit1.selftest"] == "amber"
+    assert "devices.tracker.unit0.conventions" not in keys and "devices.tracker.unit0.selftest" not in keys

@@ -181,18 +181,19 @@ def test_group_mode_ports_and_shared_counter() -> None:
     assert all(r.unit == 1 and r.flags == SensorFlags.NONE for r in recs)
 
 
-def test_group_mode_address_gap_is_a_counted_loss() -> None:
+def test_group_mode_address_skip_without_byte_loss_is_a_corrupt_address() -> None:
     fmt = RecordFormat.POSITION_ANGLES
     recs_bytes = [encode_record(fmt, position_mm=(1, 2, 3), angles_deg=(0, 0, 0), port=p) for p in (0, 1, 2)]
-    # report 0 complete, report 1 misses port 1, report 2 misses ports 2 and (report 3) 0
+    # report 0 complete; then aligned records whose addresses skip ports with no byte lost before them:
+    # no source says a unit omits one sensor of a report, so the address byte is taken as corrupt (the
+    # record is discarded as an impossible value) and the report counter never shifts
     stream = b"".join(recs_bytes) + recs_bytes[0] + recs_bytes[2] + recs_bytes[0] + recs_bytes[1] + recs_bytes[1]
     dec = RecordDecoder(fmt, group_mode=True, ports=(0, 1, 2))
     recs = dec.feed(stream, 0)
-    assert [(r.port, r.counter) for r in recs] == [(0, 0), (1, 0), (2, 0), (0, 1), (2, 1), (0, 2), (1, 2), (1, 3)]
+    assert [(r.port, r.counter) for r in recs] == [(0, 0), (1, 0), (2, 0), (0, 1), (0, 2), (1, 2)]
     lost = [SensorFlags.RECORDS_LOST_BEFORE in r.flags for r in recs]
-    assert lost == [False, False, False, False, True, False, False, True]
-    assert dec.records_lost == 1 + 2
-    assert dec.phase_errors == 0  # nothing on the wire was malformed
+    assert lost == [False, False, False, False, True, False]
+    assert dec.invalid_records == 2 and dec.records_lost == 2
 
 
 def test_stream_starting_mid_report_is_not_a_loss() -> None:
@@ -367,3 +368,34 @@ def test_fuzz_mutated_streams(fmt: RecordFormat, seed: int, n_mutations: int, ch
         prefix += 1
     intact = prefix // dec.record_size
     assert recs[:intact] == clean[:intact]
+
+
+def test_a_corrupt_group_address_is_an_impossible_value_not_a_lost_record() -> None:
+    # one flipped bit turns port 1's address byte (2) into port 2's (3): no byte was lost, so the record
+    # is not "port 2 after a lost port 1" but a record with a corrupt address (a serial line has no CRC)
+    fmt = RecordFormat.POSITION_ANGLES
+    reports = [b"".join(encode_record(fmt, position_mm=(100 + k, 10 * p, 5), angles_deg=(10 * p, 5, k), port=p)
+                        for p in range(3)) for k in range(4)]
+    size = len(reports[0]) // 3
+    bad = bytearray(reports[1])
+    bad[2 * size - 1] ^= 0x01  # address 2 -> 3
+    dec = RecordDecoder(fmt, group_mode=True, ports=(0, 1, 2))
+    recs = dec.feed(reports[0] + bytes(bad) + reports[2] + reports[3], 0)
+    assert dec.invalid_records == 1
+    assert [(r.counter, r.port) for r in recs] == [(k, p) for k in range(4) for p in range(3) if (k, p) != (1, 1)]
+    after = next(r for r in recs if (r.counter, r.port) == (1, 2))
+    assert after.flags & SensorFlags.RECORDS_LOST_BEFORE and dec.records_lost == 1
+
+
+def test_a_matrix_that_is_not_a_rotation_is_rejected() -> None:
+    from drivers.trakstar.decoder import matrix_from_angles_deg
+
+    fmt = RecordFormat.POSITION_MATRIX
+    good = matrix_from_angles_deg(30.0, 20.0, -40.0)
+    sheared = list(good)
+    sheared[1] += 0.3  # rows keep a plausible length (|row| within 0.9..1.1) but are no longer orthogonal
+    sheared[0] -= 0.05
+    mirrored = [-v for v in good]  # orthonormal, det -1: a reflection, not a rotation
+    dec = RecordDecoder(fmt)
+    out = dec.feed(b"".join(encode_record(fmt, position_mm=(100, 0, 0), matrix=m) for m in (good, sheared, mirrored, good)), 0)
+    assert len(out) == 2 and dec.invalid_records == 2

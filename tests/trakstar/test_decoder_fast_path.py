@@ -136,14 +136,15 @@ def test_fast_path_hands_a_deviating_chunk_to_the_general_path() -> None:
     size = record_size(fmt, True)
     recs_bytes = [data for data in (_stream(fmt, 1, (p,), seed=p) for p in ports)]
     report = b"".join(recs_bytes)
-    # report 1 lacks port 1: an aligned two-record chunk whose addresses break the sequence
+    # an aligned two-record chunk whose addresses skip port 1 with no byte lost: the second address is
+    # corrupt (the decoder's general path discards that record); the counter does not shift
     stream = [report, recs_bytes[0] + recs_bytes[2], report]
     dec = Counting(fmt, group_mode=True, ports=ports)
     out = [dec.feed(chunk, i) for i, chunk in enumerate(stream)]
-    assert [(r.port, r.counter) for r in out[1]] == [(0, 1), (2, 1)]
-    assert SensorFlags.RECORDS_LOST_BEFORE in out[1][1].flags
-    assert dec.records_lost == 1 and dec.general_calls == 2
-    assert [(r.port, r.counter, r.flags) for r in out[2]] == [(p, 2, SensorFlags.NONE) for p in ports]
+    assert [(r.port, r.counter) for r in out[1]] == [(0, 1)]
+    assert dec.invalid_records == 1 and dec.general_calls == 3
+    assert [(r.port, r.counter) for r in out[2]] == [(p, 2) for p in ports]
+    assert SensorFlags.RECORDS_LOST_BEFORE in out[2][0].flags and dec.records_lost == 2
     assert len(stream[1]) == 2 * size
 
 

@@ -140,3 +140,27 @@ def test_the_driver_reads_every_variant_right_after_its_first_contact_self_test(
         dot = abs(sum(a * b for a, b in zip(r.quaternion_wxyz, truth_q)))
         assert math.degrees(2 * math.acos(min(1.0, dot))) < 0.1, r
         assert not r.flags.unhealthy
+
+
+@pytest.mark.parametrize("fmt", [RecordFormat.POSITION_QUATERNION, RecordFormat.POSITION_ANGLES])
+def test_an_inconclusive_self_test_flags_the_records_that_depend_on_it(fmt: RecordFormat) -> None:
+    """Sensors moving during the self-test: quaternion records are flagged (no annotation from them),
+    angles records, fully documented, are not."""
+    from dataclasses import replace
+
+    from drivers.trakstar.tracker import Tracker
+    from drivers.trakstar.types import SensorFlags
+
+    from .rig import collect, options
+
+    rig = usb_rig(1, 3, motion=SyntheticMotion(3, frequency_hz=2.0))
+    spec = replace(rig.spec(0, UnitConfig(rate_hz=240.0, fmt=fmt)), selftest=True, selftest_stream_s=0.2,
+                   auto_quaternion=True, auto_matrix=True)
+    events: list = []
+    tracker = Tracker([spec], {"S1": (0, 0), "S2": (0, 1), "S3": (0, 2)}, options=options(), on_event=events.append)
+    with tracker:
+        records = collect(tracker, {0: 90})[0]
+    unknown = fmt is RecordFormat.POSITION_QUATERNION
+    assert tracker.unit_stats()[0].conventions_unknown is unknown
+    assert all(bool(r.flags & SensorFlags.CONVENTION_UNKNOWN) is unknown for r in records)
+    assert any("CONVENTION_UNKNOWN" in e.message for e in events) is unknown

@@ -8,7 +8,7 @@ from drivers.trakstar.emulator import FaultEvent, FaultKind, FaultPlan
 from drivers.trakstar.errors import TrakstarFatalError, TrakstarProtocolError, TrakstarTimeoutError
 from drivers.trakstar.tracker import GarbageError, SilentLineError, Tracker, TrackerError
 from drivers.trakstar.transport import TransportDisconnected
-from drivers.trakstar.types import SensorFlags
+from drivers.trakstar.types import RecordFormat, SensorFlags
 from drivers.trakstar.unit import UnitConfig
 
 from .rig import SIX_SENSORS, START_NS, collect, collect_until_failure, options, usb_rig
@@ -363,3 +363,40 @@ def test_stop_interrupts_a_long_backoff_wait() -> None:
     finally:
         tracker.stop()  # raises if the reader did not stop: it must not sit out the hour of backoff
     assert tracker.unit_stats()[0].state == "stopped"
+
+
+def test_the_periodic_health_check_reads_only_the_error_code_while_healthy() -> None:
+    """Its cost is one answer, not the full health read (bench/health_probe.py measures the gap); a
+    condition makes it read everything, so a saturated sensor is still found."""
+    from drivers.trakstar import commands as C
+
+    rig, tracker, events = _one_unit(FaultPlan(events=[FaultEvent(1500, FaultKind.SATURATE, port=2)]),
+                                     health_check_interval_s=0.5)
+    emu = rig.system.units[0]
+    sent: list[bytes] = []
+    receive = emu.receive
+    emu.receive = lambda data, now_ns=None: (sent.append(bytes(data)), receive(data, now_ns))[1]  # type: ignore[method-assign]
+    with tracker:
+        records = collect(tracker, {0: 3 * 720 * 4})[0]
+    # each check: STOP, EXAMINE 0x10, STREAM while healthy
+    stops = [i for i, b in enumerate(sent) if b == C.stop_stream()]
+    quick = [i for i in stops if i + 2 < len(sent) and sent[i + 1] == C.examine(C.Param.EXPANDED_ERROR_CODE)
+             and sent[i + 2] == C.stream()]
+    assert len(quick) >= 2
+    assert {r.port for r in records if r.flags & SensorFlags.SATURATED} == {2}
+    probe_gaps = [e for e in events if e.kind == "gap" and "health probe" in e.message]
+    assert any("no error" in e.message for e in probe_gaps) and any("no error" not in e.message for e in probe_gaps)
+
+
+def test_the_service_turns_the_periodic_health_check_on(tmp_path) -> None:
+    from bighand_capture.service.config import load_config
+    from bighand_capture.service.hardware import HardwareTrackerSource
+    from tests.e2e.conftest import demo_config_text
+
+    text = demo_config_text(tmp_path).replace('mode = "mock"', 'mode = "real"')
+    p = tmp_path / "c.toml"
+    p.write_text(text.replace("[tracker]\n", "[tracker]\nhealth_check_interval_s = 2.5\n"))
+    src = HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES)
+    assert src.tracker_options().health_check_interval_s == 2.5
+    p.write_text(text)
+    assert HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES).tracker_options().health_check_interval_s == 5.0
