@@ -3,7 +3,7 @@
 Prints one JSON object: for the quick periodic check (error code only, while healthy) and the full
 health read (status, error, serial numbers, FBB status: what a condition such as saturation brings),
 the gap between the last record before and the first after, in device time, and the records that gap
-costs per sensor; and, for the service's default interval, the share of records lost to checks.
+costs per sensor; and, for a check every 5 s, the share of records lost to checks.
 
 Device time comes from the emulated USB bus's virtual clock: one bulk IN poll per 1 ms USB frame, as a
 full-speed host polls, so the gaps are what the protocol exchange costs on the wire (not this machine's
@@ -29,7 +29,7 @@ from drivers.trakstar.usb_transport import UsbTransport  # noqa: E402
 START_NS = 1_000_000_000
 RATE_HZ = 240.0
 INTERVAL_S = 0.5  # probes in the measurement (the service's default interval is below)
-SERVICE_INTERVAL_S = 5.0
+SERVICE_INTERVAL_S = 5.0  # an example interval (the service default is off: docs/HARDWARE.md)
 
 
 def gaps(faults: FaultPlan | None, seconds: float = 6.0) -> list[float]:
@@ -59,8 +59,8 @@ def main() -> int:
         "full_gap_ms": {"median": round(statistics.median(full), 2), "max": round(max(full), 2), "n": len(full)},
         "records_lost_per_check_per_sensor": {"quick": round(statistics.median(quick) * per_s / 1000, 1),
                                               "full": round(statistics.median(full) * per_s / 1000, 1)},
-        "service_interval_s": SERVICE_INTERVAL_S,
-        "records_lost_fraction_at_service_interval": round(statistics.median(quick) / 1000 / SERVICE_INTERVAL_S, 5),
+        "example_interval_s": SERVICE_INTERVAL_S,
+        "records_lost_fraction_at_example_interval": round(statistics.median(quick) / 1000 / SERVICE_INTERVAL_S, 5),
         "setup": "1 unit x 3 sensors, 240 Hz, POSITION_ANGLES, emulated USB, virtual clock (1 ms per bulk poll)",
     }
     print(json.dumps(out))

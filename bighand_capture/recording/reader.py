@@ -426,6 +426,7 @@ class TrackerPortFlagsChange:
     unit: int
     before_read_ns: int
     flags: dict[int, int]
+    stream_restarted: bool = False  # the read starts a new stream: restart the decoder (RecordDecoder.restart_stream)
 
 
 def port_flags_change(msg: Any, path: Path | str, topic: str) -> TrackerPortFlagsChange:
@@ -436,7 +437,8 @@ def port_flags_change(msg: Any, path: Path | str, topic: str) -> TrackerPortFlag
             f"{path}: a {topic} message is inconsistent (ports {len(msg.port)}, flags {len(msg.flags)}, "
             f"before read {msg.before_read_ns})"
         )
-    return TrackerPortFlagsChange(msg.unit, msg.before_read_ns, {int(p): int(f) for p, f in zip(msg.port, msg.flags)})
+    return TrackerPortFlagsChange(msg.unit, msg.before_read_ns, {int(p): int(f) for p, f in zip(msg.port, msg.flags)},
+                                  bool(msg.stream_restarted))
 
 
 @dataclass(slots=True)

@@ -99,8 +99,9 @@ class TrackerConfig:
     selftest: bool = True  # run the first-contact self-test on each real unit at start and replug
     selftest_stream_s: float = 2.0
     # how often a streaming unit's error code is read (saturation, lost sensor: the records carry no health
-    # bits); each check stops the stream for a gap bench/health_probe.py measures. 0 = never
-    health_check_interval_s: float = 5.0
+    # bits); each check stops the stream for a gap (bench/health_probe.py) after which the unit's clock
+    # starts a new segment (docs/HARDWARE.md). 0 = never, the default
+    health_check_interval_s: float = 0.0
 
     @property
     def records_per_s(self) -> float:
@@ -403,7 +404,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         matrix_convention=tr.string("matrix_convention", "auto", choices=MATRIX_CONVENTIONS),
         selftest=tr.boolean("selftest", True),
         selftest_stream_s=tr.number("selftest_stream_s", 2.0, minimum=0.2, maximum=30.0),
-        health_check_interval_s=tr.number("health_check_interval_s", 5.0, minimum=0.0, maximum=3600.0),
+        health_check_interval_s=tr.number("health_check_interval_s", 0.0, minimum=0.0, maximum=3600.0),
     )
     tr.finish()
 

@@ -51,6 +51,10 @@ class TrackerChunk:
     # when they changed (None otherwise): the recorder writes them before the read (/tracker/unitN/port_flags)
     # and replay sets them on its decoder before feeding it, so flagged records replay the same
     port_flags: dict[int, SensorFlags] | None = None
+    # the read is the first of a new stream of the unit (a reconnect or a restart after a stop): the decoder
+    # restarted before it (counter 0, first report AFTER_RECONNECT); recorded with the port flags, so replay
+    # restarts its decoder at the same read
+    stream_restarted: bool = False
 
 
 class DeviceSource(abc.ABC):

@@ -39,6 +39,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+STREAM_COMMAND = b"@"  # drivers.trakstar.commands.stream(): what the driver sends to start every stream
+
 
 class HardwareTrackerSource(TrackerSource):
     """All configured trakSTAR units, read by the tracker driver's own threads.
@@ -175,6 +177,15 @@ class HardwareTrackerSource(TrackerSource):
                         self.fmt, unit=unit, group_mode=True, ports=dec.ports,
                         quaternion_convention=conventions[0], matrix_convention=conventions[1])
         changed = self._apply_health(unit, dec)
+        restarted = dec.records > 0 and any(cmd == STREAM_COMMAND for _, cmd in sent)
+        if restarted:
+            # the driver started a new stream (a reconnect, a health probe's restart): the unit's report
+            # counter restarted, so the decoder does too (the clock starts a new segment, not 0.5 s of
+            # capture times seconds before their arrival) and the first report is flagged AFTER_RECONNECT
+            dec.restart_stream()
+            self._tails[unit] = b""
+            if changed is None:
+                changed = dict(self._health.get(unit, dict.fromkeys(dec.ports, SensorFlags.NONE)))
         before = self._tails[unit]
         held = dec.pending_bytes  # held back before this chunk: a suffix of what it was fed
         self._before = (unit, before[-held:] if held else b"")
@@ -184,7 +195,7 @@ class HardwareTrackerSource(TrackerSource):
             self._carry[unit] = b""
         records = dec.feed(data, host_ns)
         self._tails[unit] = (before + data)[-2 * dec.record_size:]
-        return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed)
+        return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed, stream_restarted=restarted)
 
     def _apply_health(self, unit: int, dec: RecordDecoder) -> dict[int, SensorFlags] | None:
         """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on.

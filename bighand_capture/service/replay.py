@@ -325,6 +325,8 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                         decoders[change.unit].set_port_flags(port, SensorFlags(flags))
                 except ValueError as exc:
                     raise ReplayError(f"{inp}: unit {change.unit} port flags: {exc}") from None
+                if change.stream_restarted:  # the unit started a new stream at this read, as live
+                    decoders[change.unit].restart_stream()
                 continue
             if kind == "read":
                 _, unit, t, data, _transport = ev

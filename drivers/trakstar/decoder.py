@@ -612,6 +612,8 @@ class RecordDecoder:
         self._slot_flags: list[SensorFlags] = [SensorFlags.NONE] * len(ports)
         self._fast_shapes: dict[int, tuple[int, bytes]] = {}  # aligned chunk length -> (records, phasing)
         self._fast_ready = False  # started, nothing pending, no discarded run open: the fast path may go
+        self._restart_flags = SensorFlags.NONE  # put on the first report after restart_stream()
+        self._restart_left = 0  # records of that report still to come
         self._addr_cycle = bytes(p + 1 for p in ports)
         self._fast_loop = self._make_fast_loop()
         self.records = 0
@@ -658,11 +660,26 @@ class RecordDecoder:
     def reset(self) -> None:
         """Forget pending bytes and restart the report counter (after a unit reset or a new stream)."""
         self._fast_ready = False
+        self._restart_left = 0
         self._pending = b""
         self._next_g = 0
         self._started = False
         self._run_bytes = 0
         self._in_run = False
+
+    def restart_stream(self, flags: SensorFlags = SensorFlags.AFTER_RECONNECT) -> None:
+        """The unit started a new stream (after a reconnect or a stop): its report counter restarts at
+        0, so the clock sees a new segment, and every record of the first report gets ``flags``.
+
+        Bytes held back from before are dropped (counted as discarded): they cannot continue a record of
+        the new stream.
+        """
+        if self._pending:
+            self._discard(len(self._pending))
+            self._pending = b""
+        self.reset()
+        self._restart_flags = SensorFlags(flags)
+        self._restart_left = len(self.ports)
 
     def close(self) -> int:
         """End of stream: count pending bytes of a truncated record as discarded; returns their number."""
@@ -689,8 +706,22 @@ class RecordDecoder:
                 if out is not None:
                     return out
         out = self._feed_general(data, host_ns)
-        self._fast_ready = self._started and not self._pending and not self._in_run
+        if self._restart_left and out:
+            out = self._flag_restart(out)
+        self._fast_ready = self._started and not self._pending and not self._in_run and not self._restart_left
         return out
+
+    def _flag_restart(self, out: list[TrackerRecord]) -> list[TrackerRecord]:
+        """Put the restart flags on the records of the new stream's first report (counter 0)."""
+        flagged = []
+        for r in out:
+            if self._restart_left and r.counter == 0:
+                r = record_with(r, r.counter, r.flags | self._restart_flags)
+                self._restart_left -= 1
+            elif r.counter > 0:
+                self._restart_left = 0  # the first report is over (some of its records were lost)
+            flagged.append(r)
+        return flagged
 
     def _feed_general(self, data: bytes, host_ns: int) -> list[TrackerRecord]:
         """Any chunk: resynchronise on bad bytes, hold back an incomplete record (see the class doc)."""

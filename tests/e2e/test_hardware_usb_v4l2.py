@@ -254,7 +254,8 @@ def test_health_flags_of_the_driver_reach_the_records(make_config, tmp_path: Pat
 
 
 def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_read: int,
-                                    flags: dict[int, Any], seconds: float = 3.0) -> Path:
+                                    flags: dict[int, Any], seconds: float = 3.0,
+                                    restart_before_read: int | None = None) -> Path:
     """The sync thread's work without its threads: the demo session's raw reads are tapped into a
     ``HardwareTrackerSource`` (the driver stand-in flags unit 0's ports from its ``flag_from_read``-th read
     on), decoded there, merged with the depth frames by arrival, annotated, and recorded by the service's
@@ -300,6 +301,8 @@ def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_
             if ev.unit == 0:
                 if unit0_reads == flag_from_read:
                     probed.flags = dict(flags)  # the driver's health probe found the sensor unhealthy
+                if unit0_reads == restart_before_read:
+                    src._tap(0, "out", ev.arrival_ns - 1, b"@")  # the driver started a new stream
                 unit0_reads += 1
             src._tap(ev.unit, "in", ev.arrival_ns, ev.data)
             chunk = src._next_tapped()
@@ -396,3 +399,28 @@ def test_a_recording_that_starts_flagged_gets_the_flags_with_its_first_read(make
     assert [c.port_flags for c in chunks] == [None, {0: none, 1: none, 2: sat, 3: none}, None,
                                               {0: none, 1: none, 2: sat, 3: none}]
     assert all(r.flags & sat for c in chunks[1:] for r in c.records if r.port == 2)
+
+
+def test_a_stream_restart_is_recorded_flagged_and_replayed_bit_for_bit(make_config, tmp_path: Path) -> None:
+    """The driver restarts a unit's stream (a reconnect): the hardware source restarts its decoder (report
+    counter 0: a new clock segment, not a counter continued across the gap), flags the first report
+    AFTER_RECONNECT, and records the restart with the read it came before; replay does the same."""
+    from bighand_capture.recording import proto
+
+    config_path = make_config(writer_messages=1 << 20)
+    restart = 500
+    path = _record_through_hardware_source(config_path, tmp_path / "rec", 10**9, {}, restart_before_read=restart)
+    changes = [m for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/unit0/port_flags"])]
+    raw0 = [a for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/unit0/raw"]) for a in m.arrival_ns]
+    restarts = [c for c in changes if c.stream_restarted]
+    assert len(restarts) == 1 and restarts[0].before_read_ns == raw0[restart]
+    assert isinstance(restarts[0], proto.TrackerPortFlags)
+    samples = _samples(path)
+    unit0 = [s for s in samples if s[0] == 0]
+    i = next(k for k, s in enumerate(unit0) if s[3] & SensorFlags.AFTER_RECONNECT)
+    assert unit0[i][2] == 0 and unit0[i - 1][2] > 0  # the counter restarted with the new stream
+    assert {s[1] for s in unit0 if s[3] & SensorFlags.AFTER_RECONNECT} == {0, 1, 2, 3}  # the first report
+    recorded = annotations(path)
+    out = tmp_path / "replayed.mcap"
+    replay_recording(path, out)
+    assert _samples(out) == samples and annotations(out) == recorded

@@ -399,3 +399,16 @@ def test_a_matrix_that_is_not_a_rotation_is_rejected() -> None:
     dec = RecordDecoder(fmt)
     out = dec.feed(b"".join(encode_record(fmt, position_mm=(100, 0, 0), matrix=m) for m in (good, sheared, mirrored, good)), 0)
     assert len(out) == 2 and dec.invalid_records == 2
+
+
+def test_restart_stream_restarts_the_counter_and_flags_the_first_report() -> None:
+    fmt = RecordFormat.POSITION_ANGLES
+    report = b"".join(encode_record(fmt, position_mm=(100, 10 * p, 5), angles_deg=(10, 5, 1), port=p) for p in range(3))
+    dec = RecordDecoder(fmt, group_mode=True, ports=(0, 1, 2))
+    before = dec.feed(report * 3 + report[:5], 0)  # a record cut by the stop
+    assert [r.counter for r in before] == [0, 0, 0, 1, 1, 1, 2, 2, 2]
+    dec.restart_stream()
+    after = dec.feed(report[:20], 1) + dec.feed(report[20:] + report, 2)  # the first report split across reads
+    assert [(r.counter, r.port) for r in after] == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)]
+    assert [bool(r.flags & SensorFlags.AFTER_RECONNECT) for r in after] == [True] * 3 + [False] * 3
+    assert dec.bytes_discarded == 5 and dec.records_lost == 0  # the cut record's head, not a loss

@@ -399,4 +399,4 @@ def test_the_service_turns_the_periodic_health_check_on(tmp_path) -> None:
     src = HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES)
     assert src.tracker_options().health_check_interval_s == 2.5
     p.write_text(text)
-    assert HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES).tracker_options().health_check_interval_s == 5.0
+    assert HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES).tracker_options().health_check_interval_s is None

@@ -313,6 +313,13 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
             ),
             ("port", "uint32", True, "every port of the unit (0-based), in the decoder's order"),
             ("flags", "uint32", True, "per port: SensorFlags bits put on its records (0: healthy)"),
+            (
+                "stream_restarted",
+                "bool",
+                False,
+                "the unit started a new stream before this read (reconnect, restart after a stop): the "
+                "decoder restarts its report counter at 0 and flags the first report AFTER_RECONNECT",
+            ),
         ],
     ),
 }
