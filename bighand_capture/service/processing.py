@@ -32,6 +32,7 @@ from bighand_capture.service.status import Window
 from bighand_capture.sync import NO_GAP, SyncResult, Synchroniser, SyncStatus
 from bighand_capture.timing import CameraClock, CycleClock, report_period_ns
 from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS
+from bighand_capture.timing.tracker_clock import TRACKER_WARMUP_NS
 from bighand_capture.timing.preroll import CAMERA_STREAM, PREROLL_SPAN_NS, ClockLog, ClockPreroll
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.types import UNHEALTHY_FLAGS, SensorFlags, TrackerRecord
@@ -111,6 +112,7 @@ class ProcessorSettings:
     tracker_latency_ns: int = 0
     camera_latency_ns: int = 0
     camera_warmup_ns: int = CAMERA_WARMUP_NS  # fitted camera clocks: device time before "locked"
+    tracker_warmup_ns: int = TRACKER_WARMUP_NS  # tracker clocks: device time per segment before "locked"
     clock_preroll_ns: int = PREROLL_SPAN_NS  # clock observations carried into a new recording (0: none)
     sync_mode: str = "nearest"
     bound_ns: int = 700_000
@@ -174,7 +176,7 @@ class FrameProcessor:
         self.intrinsics = calibration.intrinsics
         self._project = _projector(calibration.intrinsics)
         self.clock = CycleClock(list(settings.units), period_ns=report_period_ns(settings.measurement_rate_hz),
-                                latency_ns=settings.tracker_latency_ns)
+                                latency_ns=settings.tracker_latency_ns, warmup_ns=settings.tracker_warmup_ns)
         self.camera_clock: CameraClock | None = None
         self.sync = Synchroniser(list(SENSOR_NAMES), bound_ns=settings.bound_ns, mode=settings.sync_mode,
                                  deadline_ns=settings.deadline_ns)
@@ -205,6 +207,11 @@ class FrameProcessor:
         self.ik_batch = ik_batch
         self._decided: list[SyncResult] = []
         self._pending_caps: dict[int, int] = {}  # frame id -> capture ns of frames not yet decided
+        # Per tracker unit, while it is timing-locked: (its segment key, the arrival ns of the read after
+        # which it was): a record that arrived later was mapped by the locked clock (see _frame_lock)
+        self._unit_lock: dict[int, tuple[tuple[int, int, int], int]] = {}
+        # frame id -> the unit entries its lock relied on when it was mapped (None: not locked then)
+        self._pending_lock: dict[int, tuple[tuple[int, tuple[tuple[int, int, int], int]], ...] | None] = {}
         # per sensor: capture ns, positions (flat x y z ...), quaternions (flat w x y z ...), healthy
         self._buf: list[tuple[list[int], list[float], list[float], list[bool]]] = [([], [], [], []) for _ in SENSOR_NAMES]
         self._buf_newest = 0
@@ -249,6 +256,13 @@ class FrameProcessor:
             log.add(stream, value, host)
         self.preroll_observations += len(preroll)
         self.preroll_span_ns = max(self.preroll_span_ns, preroll.span_ns)
+        for unit, c in self.clock.clocks.items():
+            # no record of the pre-roll reaches the synchroniser: every record paired from here on is
+            # mapped by the clock as it is now
+            if c.timing_locked:
+                self._unit_lock[unit] = (c.segment_key, -(1 << 62))
+            else:
+                self._unit_lock.pop(unit, None)
 
     def _camera_clock_for(self, domain: TimestampDomain) -> CameraClock:
         """The camera clock for ``domain`` (a new one when the camera's timestamps changed domain)."""
@@ -321,6 +335,7 @@ class FrameProcessor:
                 self._buf_newest = last_cap
             self._buffered += len(recs)
             out.append(SampleBatch(recs, caps))
+            self._note_unit_lock(unit, chunk.host_ns)
         # Push to the synchroniser (and decide) only when a pending frame could be decided: its coverage
         # (t + bound) or its deadline is reached; otherwise keep buffering (pushing per chunk costs more
         # than the pairing itself). Data-driven, so live and replay make the same calls.
@@ -332,6 +347,36 @@ class FrameProcessor:
         elif self._buffered >= 2048:
             self._push_buffered()
         return out
+
+    def _note_unit_lock(self, unit: int, host_ns: int) -> None:
+        """After a read of ``unit``: remember from which arrival on its clock maps records timing-locked."""
+        c = self.clock.clocks.get(unit)
+        if c is None:
+            return
+        ent = self._unit_lock.get(unit)
+        if c.timing_locked:
+            key = c.segment_key
+            if ent is None or ent[0] != key:
+                self._unit_lock[unit] = (key, host_ns)
+        elif ent is not None:
+            del self._unit_lock[unit]
+
+    def _frame_lock(self, cam: CameraClock, capture_ns: int) -> tuple[tuple[int, tuple[tuple[int, int, int], int]], ...] | None:
+        """Whether a frame just mapped by ``cam`` to ``capture_ns`` gets timing the figure holds for: the
+        camera clock locked now (it mapped the frame), and every tracker unit timing-locked since before
+        any record the frame can be paired with arrived (a record within the bound of the frame has an
+        estimated capture time >= capture_ns - bound, and it arrived after that). Returns the unit entries
+        relied on (checked again at the decision: a reset in between unlocks the frame), or None."""
+        if not cam.locked:
+            return None
+        first = capture_ns - self.settings.bound_ns
+        ents = []
+        for unit in self.clock.clocks:
+            ent = self._unit_lock.get(unit)
+            if ent is None or ent[1] >= first:
+                return None
+            ents.append((unit, ent))
+        return tuple(ents)
 
     def _push_buffered(self) -> None:
         """Hand the buffered records to the synchroniser: one batch call per sensor."""
@@ -360,6 +405,7 @@ class FrameProcessor:
         if frame.host_ns > self.now_ns:
             self.now_ns = frame.host_ns
         self._pending_caps[fid] = cap
+        self._pending_lock[fid] = self._frame_lock(cam, cap)
         self.sync.add_frame(fid, cap)
         self._push_buffered()
         return self._poll()
@@ -424,15 +470,31 @@ class FrameProcessor:
 
     # -- per frame ----------------------------------------------------------------------------------------
 
-    def _clocks_locked(self) -> bool:
-        """Every clock model locked now (the camera's counts once it has seen a frame)."""
+    def _decided_locked(self, frame_id: int) -> bool:
+        """The frame was mapped timing-locked (``_frame_lock``) and no tracker unit's mapping restarted or
+        shifted since (the records it was paired with were mapped by the same locked segments)."""
+        ents = self._pending_lock.pop(frame_id, None)
+        if ents is None:
+            return False
+        lock = self._unit_lock
+        return all(lock.get(unit) is ent for unit, ent in ents)
+
+    def timing_readiness(self) -> tuple[bool, float]:
+        """(every clock timing-locked, seconds of warm-up still to go): what ``record start`` waits for.
+        Before the camera's first frame its clock is unknown: the configured warm-up is still to go. A
+        line not locked yet but past its warm-up span is at most a second or two away: 1 s is reported."""
         cam = self.camera_clock
-        return self.clock.locked and (cam is None or cam.locked)
+        cam_left = self.settings.camera_warmup_ns if cam is None else cam.warmup_remaining_ns
+        ready = cam is not None and cam.locked and self.clock.timing_locked
+        left_ns = max(self.clock.warmup_remaining_ns, cam_left)
+        if not ready:
+            left_ns = max(left_ns, 1_000_000_000)
+        return ready, (0.0 if ready else left_ns / 1e9)
 
     def _result(self, r: SyncResult, ikf: Any, uv: np.ndarray | None) -> FrameResult:
         frame = self._pending.pop(r.frame_id)
         gaps = np.asarray(r.gaps_ns, dtype=np.int64)
-        timing_locked = self._clocks_locked()
+        timing_locked = self._decided_locked(r.frame_id)
         if not timing_locked:
             self.timing_unlocked_frames += 1
         if r.status is not SyncStatus.PAIRED:
@@ -479,9 +541,11 @@ class FrameProcessor:
         """The ``sensors``, ``timing``, ``sync`` and ``ik`` sections of the service status."""
         streams = []
         for unit, st in self.clock.status().items():
+            c = self.clock.clocks[unit]
             streams.append({"name": f"tracker{unit}", "locked": st.locked, "drift_ppm": st.drift_ppm,
                             "uncertainty_us": st.uncertainty_ns / 1000.0, "segments": st.segments,
-                            "lost": self.clock.clocks[unit].lost_records, "resets": self.clock.clocks[unit].resets})
+                            "lost": c.lost_records, "resets": c.resets,
+                            "warmup_remaining_s": c.warmup_remaining_ns / 1e9})
         if self.camera_clock is not None:
             st = self.camera_clock.status()
             streams.append({"name": "camera", "locked": st.locked, "drift_ppm": st.drift_ppm,
@@ -493,9 +557,10 @@ class FrameProcessor:
         gap = self.gap_us.summary()
         if self.paired:
             gap["max"] = self.max_gap_us
+        ready, left_s = self.timing_readiness()
         return {
             "sensors": [h.to_dict() for h in self.health],
-            "timing": {"streams": streams, "unit_offset_us": None if off is None else off / 1000.0,
+            "timing": {"ready": ready, "warmup_remaining_s": left_s, "streams": streams, "unit_offset_us": None if off is None else off / 1000.0,
                        "cycle_locked": self.clock.cycle_locked,
                        "frames_timing_unlocked": self.timing_unlocked_frames,
                        "preroll_s": self.preroll_span_ns / 1e9},

@@ -14,12 +14,19 @@ keeping the drift, and counted.
 Two units joined by the sync cable measure in locked cycles: :class:`CycleClock` aligns their counters
 by an integer number of reports, measures the residual offset between the units (ns; ~0 when the cable
 does its job) and gives records of the same cycle the same capture time.
+
+"Locked" (:attr:`TrackerClock.timing_locked`) means the DESIGN figure (capture-time error p99 <= 20 us)
+holds, not merely that the line exists: the line locks after 2 s of device time, but its error is
+24-77 us (max per 2 s) from 2 to 4 s and still up to 30 us from 4 to 6 s under USB-like bursty
+reads (bench/results/timing_accuracy.json, ``lock``). Each segment (device reset, clock jump: a replug)
+needs :data:`TRACKER_WARMUP_NS` (10 s, the span after which the tracker figure is measured) before it
+reports timing-locked; a recording's pre-roll (timing/preroll.py) carries the warm-up over.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -28,7 +35,7 @@ from drivers.trakstar.types import TrackerRecord
 
 LineFactory = Callable[[], "LowerBoundLine | LeastSquaresLine"]
 
-__all__ = ["NOMINAL_PERIOD_NS", "CycleClock", "TrackerClock", "TrackerClockStats", "report_period_ns"]
+__all__ = ["NOMINAL_PERIOD_NS", "TRACKER_WARMUP_NS", "CycleClock", "TrackerClock", "TrackerClockStats", "report_period_ns"]
 
 
 def report_period_ns(measurement_rate_hz: float, reports_per_cycle: int = 3) -> float:
@@ -41,6 +48,10 @@ def report_period_ns(measurement_rate_hz: float, reports_per_cycle: int = 3) -> 
 
 
 NOMINAL_PERIOD_NS: float = report_period_ns(240.0)  # 1/720 s: the paper's 720 records/s per sensor
+
+#: device-time span a tracker clock's segment needs before it reports timing-locked (see the module doc;
+#: the lock-conditioned error per clock source is in bench/results/timing_accuracy.json, ``lock``)
+TRACKER_WARMUP_NS = 10_000_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,7 +80,9 @@ class TrackerClock:
     from measurement to the floor of the arrival delay (configuration; it cannot be seen from arrival
     times). ``counter_modulus``: when the counter wraps (e.g. 2**16), its modulus; None when it does not.
     ``reorder_tolerance``: a counter this many reports (or fewer) behind the newest is a reordered
-    record, more is a device reset. Remaining keyword arguments go to :class:`LowerBoundLine`.
+    record, more is a device reset. ``warmup_ns``: device-time span of the current segment before
+    :attr:`timing_locked` (every segment: a reset or jump restarts it). Remaining keyword arguments go to
+    :class:`LowerBoundLine`.
 
     Deterministic: the same calls give bit-identical capture times (replay relies on it).
     """
@@ -85,6 +98,7 @@ class TrackerClock:
         latency_ns: int = 0,
         counter_modulus: int | None = None,
         reorder_tolerance: int = 16,
+        warmup_ns: int = TRACKER_WARMUP_NS,
         line_factory: LineFactory | None = None,
         **line_kwargs: float,
     ) -> None:
@@ -92,6 +106,9 @@ class TrackerClock:
             raise ValueError(f"period_ns={period_ns} must be > 0")
         if counter_modulus is not None and counter_modulus < 4 * (reorder_tolerance + 1):
             raise ValueError(f"counter_modulus={counter_modulus} is too small for reorder_tolerance")
+        if warmup_ns < 0:
+            raise ValueError(f"warmup_ns={warmup_ns} must be >= 0")
+        self.warmup_ns = int(warmup_ns)
         self.period_ns = float(period_ns)
         self.latency_ns = int(latency_ns)
         self.counter_modulus = counter_modulus
@@ -251,12 +268,29 @@ class TrackerClock:
     # ------------------------------------------------------------------ reporting
     @property
     def locked(self) -> bool:
-        """True when the line's window spans enough time for a trusted drift."""
+        """True when the line's window spans enough time for a trusted drift (the line's own lock: what the
+        loss watch and the units' alignment need; the timing figure needs :attr:`timing_locked`)."""
         return self.line.locked
 
+    @property
+    def warmup_remaining_ns(self) -> int:
+        """Device time the current segment still needs before :attr:`timing_locked` (0 when warm)."""
+        return max(0, self.warmup_ns - int(self.line.segment_span_ns))
+
+    @property
+    def timing_locked(self) -> bool:
+        """True when the capture-time figure holds: the line locked and the segment warmed up."""
+        return self.line.locked and self.line.segment_span_ns >= self.warmup_ns
+
+    @property
+    def segment_key(self) -> tuple[int, int, int]:
+        """Changes whenever the mapping restarts or shifts (re-seed, reset, inferred loss): a record mapped
+        under another key was not mapped by the current segment."""
+        return (self.line.segments, self.resets, self.inferred_losses)
+
     def status(self) -> ClockStatus:
-        """Offset (capture - device time, ns), drift (ppm), uncertainty (ns), locked, counters."""
-        return self.line.status(self.latency_ns)
+        """Offset (capture - device time, ns), drift (ppm), uncertainty (ns), locked (= timing-locked)."""
+        return replace(self.line.status(self.latency_ns), locked=self.timing_locked)
 
     def stats(self) -> TrackerClockStats:
         """Record, loss, reset, jump and reorder counters."""
@@ -290,6 +324,7 @@ class CycleClock:
         latency_ns: int | Mapping[int, int] = 0,
         counter_modulus: int | None = None,
         cycle_tolerance_ns: int = 100_000,
+        warmup_ns: int = TRACKER_WARMUP_NS,
         line_factory: LineFactory | None = None,
         **line_kwargs: float,
     ) -> None:
@@ -302,7 +337,7 @@ class CycleClock:
         self.clocks = {
             u: TrackerClock(
                 period_ns=period_ns, latency_ns=int(lat[u]), counter_modulus=counter_modulus,
-                line_factory=line_factory, **line_kwargs,
+                warmup_ns=warmup_ns, line_factory=line_factory, **line_kwargs,
             )
             for u in self.units
         }
@@ -417,8 +452,18 @@ class CycleClock:
 
     @property
     def locked(self) -> bool:
-        """True when every unit's clock is locked."""
+        """True when every unit's line is locked (see :attr:`timing_locked` for the timing figure)."""
         return all(c.locked for c in self.clocks.values())
+
+    @property
+    def timing_locked(self) -> bool:
+        """True when every unit's clock is timing-locked (warmed up)."""
+        return all(c.timing_locked for c in self.clocks.values())
+
+    @property
+    def warmup_remaining_ns(self) -> int:
+        """Device time until every unit is timing-locked (the longest of the units' remainders)."""
+        return max(c.warmup_remaining_ns for c in self.clocks.values())
 
     def unit_offsets_ns(self) -> dict[int, float]:
         """Measured offset of each unit's cycle against the first unit's (ns, after whole-report alignment)."""

@@ -24,7 +24,7 @@ def session():
 
 def _processor(session, **settings: int) -> FrameProcessor:
     ports = {f"S{i + 1}": p for i, p in enumerate(SENSOR_PORTS)}
-    kw = {"camera_warmup_ns": 1_000_000_000} | settings
+    kw = {"camera_warmup_ns": 1_000_000_000, "tracker_warmup_ns": 2_000_000_000} | settings
     return FrameProcessor(ProcessorSettings(sensor_ports=ports, tracker_latency_ns=SPEC.tracker_floor_ns[0],
                                             camera_latency_ns=SPEC.camera_floor_ns, **kw),
                           session.shape, demo_calibration(session))

@@ -160,25 +160,24 @@ def test_sync_loop_heartbeat_advances_while_idle() -> None:
 
 
 def test_annotations_say_whether_the_clocks_had_locked() -> None:
-    """Frames decided before every clock model locked (tracker 2 s; camera: its warm-up, 3 s here)
-    are annotated timing_locked=False and counted; from then on True (no reset in this session)."""
+    """A frame is timing-locked when the clocks that mapped it were: the camera clock warmed up (3 s of
+    device time here) when it mapped the frame, not merely by the time the frame was decided (up to the
+    deadline later); the tracker clocks warmed up (2 s here) before its records arrived. Counted."""
     session = generate(DemoSpec(duration_s=4.0, seed=6))
-    proc, results = run(session, "nearest", camera_warmup_ns=3_000_000_000)
+    proc, results = run(session, "nearest", camera_warmup_ns=3_000_000_000, tracker_warmup_ns=2_000_000_000)
     device_s = {int(s): (int(d) - int(session.frame_device_ns[0])) / 1e9
                 for s, d in zip(session.frame_sequence, session.frame_device_ns)}
     ordered = sorted(results, key=lambda r: device_s[r.annotation.depth_sequence])
     flags = [r.annotation.timing_locked for r in ordered]
-    first_locked = flags.index(True)
-    assert not any(flags[:first_locked]) and all(flags[first_locked:])
-    # locked once the camera clock has 3 s of device time; a frame is decided up to the deadline after it
-    assert device_s[ordered[first_locked - 1].annotation.depth_sequence] < 3.0
-    assert device_s[ordered[first_locked].annotation.depth_sequence] >= 3.0 - 0.16
+    assert flags == [device_s[r.annotation.depth_sequence] >= 3.0 for r in ordered]
     st = proc.status()
-    assert st["timing"]["frames_timing_unlocked"] == first_locked
+    assert st["timing"]["frames_timing_unlocked"] == flags.count(False) > 0
     cam = next(s for s in st["timing"]["streams"] if s["name"] == "camera")
     assert cam["locked"] and cam["warmup_remaining_s"] == 0.0
+    assert st["timing"]["ready"] and st["timing"]["warmup_remaining_s"] == 0.0
     # the default warm-up (25 s) is not reached in 4 s: no frame counts as locked, and the status says so
     proc, results = run(session, "nearest")
     assert not any(r.annotation.timing_locked for r in results)
     cam = next(s for s in proc.status()["timing"]["streams"] if s["name"] == "camera")
     assert cam["locked"] is False and 20.0 < cam["warmup_remaining_s"] < 22.0
+    assert not proc.status()["timing"]["ready"] and proc.status()["timing"]["warmup_remaining_s"] > 20.0
