@@ -322,6 +322,11 @@ class Pipeline:
         self.results_epoch = -1  # results computed in this epoch go to the open recorder
         self._gate = threading.Lock()  # makes "record this item + queue it" atomic against record start/stop
         self._sync_epoch = 0
+        # While the sync thread restarts the processor at an epoch switch (reset, then ~0.5 s of pre-roll
+        # feeding), its state is half-built: status answers from the snapshot taken just before (under
+        # _proc_lock, so no status read straddles the start of a switch)
+        self._proc_lock = threading.Lock()
+        self._proc_frozen: dict[str, Any] | None = None
         # items of an earlier epoch reaching the sync thread after a later one's: dropped. Should stay 0 (the
         # epoch is decided under the gate at delivery); counted, so that a regression shows in the status
         self.items_before_epoch = 0
@@ -460,8 +465,14 @@ class Pipeline:
             t = int(preroll.host_ns[-1]) if len(preroll) else self.clock_ns()
             if not rec.put_clock_preroll(t, preroll):
                 self.event("warning", "the recording's clock pre-roll could not be queued: its replay will differ")
-        self.processor.reset()
-        self.processor.warm_clocks(preroll)
+        with self._proc_lock:
+            self._proc_frozen = self.processor.status()
+        try:
+            self.processor.reset()
+            self.processor.warm_clocks(preroll)
+        finally:
+            with self._proc_lock:
+                self._proc_frozen = None
 
     def _process(self, item: Any) -> None:
         if isinstance(item, TrackerChunk):
@@ -616,6 +627,17 @@ class Pipeline:
 
     # -- status ---------------------------------------------------------------------------------------------
 
+    def processor_status(self) -> dict[str, Any]:
+        """The processor's status sections (timing, sync, IK, sensors); during an epoch switch the snapshot
+        taken just before it (the new epoch's state is half-built until its pre-roll is fed)."""
+        with self._proc_lock:
+            return self._proc_frozen if self._proc_frozen is not None else self.processor.status()
+
+    def timing_readiness(self) -> tuple[bool, float]:
+        """(every clock timing-locked, seconds of warm-up to go), from :meth:`processor_status`."""
+        t = self.processor_status().get("timing", {})
+        return bool(t.get("ready", False)), float(t.get("warmup_remaining_s") or 0.0)
+
     def status(self) -> dict[str, Any]:
         now = self.clock_ns()
         status: dict[str, Any] = {
@@ -625,7 +647,7 @@ class Pipeline:
             "events": [{"level": lv, "text": t} for lv, t in self._events[-10:]],
         }
         try:
-            status.update(self.processor.status())
+            status.update(self.processor_status())
         except Exception as exc:  # status must always answer
             status["processor_error"] = str(exc)
         if self.sync_error:

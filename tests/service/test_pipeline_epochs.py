@@ -5,12 +5,17 @@ follow the clock pre-roll). Deterministic: the device threads' delivery is calle
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
 
+from bighand_capture.service.demo_fixture import demo_calibration
+from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, generate
 from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.pipeline import Pipeline
+from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.sessions import SessionInfo
+from tests.service.test_processing import feed, merged_items
 
 
 class _Source:
@@ -53,3 +58,53 @@ def test_an_item_read_before_the_start_but_delivered_after_joins_the_recording()
     assert units[1].redecoded == [old] and units[0].redecoded == []  # decoded afresh as its epoch's first
     assert t1.epoch == pipe.epoch == 1
     assert rec.raw == [(0, 1_100), (1, 1_000)]  # both are the recording's: their bytes are in the file
+
+
+class _LatchedProcessor(FrameProcessor):
+    """The real processor; its pre-roll feed waits for the test (the moment a status read used to see the
+    half-built state: clocks reset, "camera clock model not locked (warming up ...)")."""
+
+    entered: threading.Event
+    release: threading.Event
+
+    def warm_clocks(self, preroll: Any) -> None:
+        self.entered.set()
+        assert self.release.wait(10.0)
+        super().warm_clocks(preroll)
+
+
+class _Device(_Source):
+    expected_hz = 0.0
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+
+def test_status_during_an_epoch_switch_is_the_state_before_it_not_a_half_built_one() -> None:
+    session = generate(DemoSpec(duration_s=4.0, seed=3))
+    ports = {f"S{i + 1}": p for i, p in enumerate(SENSOR_PORTS)}
+    proc = _LatchedProcessor(ProcessorSettings(sensor_ports=ports, tracker_latency_ns=1_200_000,
+                                               camera_latency_ns=9_000_000, camera_warmup_ns=1_000_000_000,
+                                               tracker_warmup_ns=1_000_000_000),
+                             session.shape, demo_calibration(session))
+    proc.entered, proc.release = threading.Event(), threading.Event()
+    feed(proc, sorted(merged_items(session), key=lambda it: it.host_ns))
+    before = proc.status()
+    assert before["timing"]["ready"] and before["sync"]["frames"] > 100
+    pipe = Pipeline([_Device("tracker0"), _Device("tracker1")], _Device("camera"), processor=proc,  # type: ignore[list-item]
+                    recorder_factory=lambda session: _Recorder())  # type: ignore[arg-type,return-value]
+    switch = threading.Thread(target=pipe._switch_epoch, args=(1,))
+    switch.start()
+    try:
+        assert proc.entered.wait(10.0)
+        assert proc.camera_clock is None  # the processor is reset: its own status would say "not locked"
+        st = pipe.status()
+        assert st["timing"]["ready"] and st["sync"]["frames"] == before["sync"]["frames"]
+        assert pipe.timing_readiness() == (True, 0.0)
+    finally:
+        proc.release.set()
+        switch.join(10.0)
+    assert not switch.is_alive()
+    # the new epoch starts from the pre-roll: locked, its counters from zero
+    st = pipe.status()
+    assert st["timing"]["ready"] and st["sync"]["frames"] == 0
