@@ -93,7 +93,8 @@ def _record_usage(args: argparse.Namespace) -> int:
 
 
 def cmd_record_start(args: argparse.Namespace) -> int:
-    r = _call(args, "record.start", subject=args.subject, session=args.session, mode=args.mode)
+    r = _call(args, "record.start", subject=args.subject, session=args.session, mode=args.mode,
+              **({"force": True} if args.force else {}))
     print(f"recording {r['subject']}/{r['session']} ({r['mode']}) into {r['directory']}")
     return 0
 
@@ -143,11 +144,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     rs = r.add_subparsers(dest="record_command", metavar="start|stop")
     r.set_defaults(func=_record_usage)
     st = rs.add_parser("start", help="start recording", formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="Start recording a session.\n\n" + FIND_HELP)
+                       description="Start recording a session. While the clock models warm up (after the\n"
+                                   "service starts or a device is replugged) the start is refused with how\n"
+                                   "long to wait; --force records anyway, every frame flagged timing_unlocked.\n\n"
+                                   + FIND_HELP)
     _add_target(st)
     st.add_argument("--subject", required=True, help="subject id, e.g. s01")
     st.add_argument("--session", help="session name (default: the local date and time)")
     st.add_argument("--mode", choices=CAPTURE_MODES, default="schemed", help="capture protocol (default schemed)")
+    st.add_argument("--force", action="store_true",
+                    help="start even while a clock model warms up (its frames are annotated timing_unlocked)")
     st.set_defaults(func=cmd_record_start)
     sp = rs.add_parser("stop", help="stop recording (the file is finished and indexed)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -29,6 +29,11 @@ recording over the control handler, puts a marker, plays the whole session, stop
 happened: frames, paired, rejected by reason, gaps, IK validity, the annotation error against the
 session's true joints, and the file written (open it in Foxglove, or `bighand-capture inspect FILE`).
 
+The bundled session carries a clock pre-roll (30 s of the rig's clock observations before it, as a
+recording started after the warm-up does), so the clocks are locked from its first frame: every frame
+meets the timing figure. --cold starts without it, the way a service starts after a reboot: the
+recording is then forced during the warm-up and its frames are annotated timing_unlocked.
+
 As fast as it goes by default; --realtime paces it like live capture.
 """
 
@@ -70,7 +75,7 @@ def _print_summary(s: dict[str, Any]) -> None:
     rej = ", ".join(f"{k} {v}" for k, v in s["rejected"].items()) or "none"
     g = s["gap_us"]
     lines = [
-        "bighand-capture demo: done",
+        "bighand-capture demo: done" + (" (cold start)" if s.get("start") == "cold" else ""),
         f"  frames        {s['frames']} depth frames, {s['paired']} paired (|gap| <= 0.7 ms), rejected: {rej}",
         f"  gaps          p50 {g['p50'] or 0:.0f} us, p99 {g['p99'] or 0:.0f} us, max {g['max'] or 0:.0f} us",
         f"  IK            {s['ik_valid_pct'] or 0:.1f}% of paired frames with all 21 joints valid",
@@ -86,8 +91,14 @@ def _print_summary(s: dict[str, Any]) -> None:
         f"{name} locked" if t["locked"] else
         f"{name} warming up ({math.ceil(t['warmup_remaining_s'])} s to go)" if t.get("warmup_remaining_s") else f"{name} not locked"
         for name, t in s["timing"].items())
-    lines.append(f"  timing        {clocks}; {s['frames_timing_unlocked']} of {s['frames']} frames annotated before "
-                 "every clock had locked (timing_unlocked)")
+    if s["frames_timing_unlocked"]:
+        lines.append(f"  timing        {clocks}; {s['frames_timing_unlocked']} of {s['frames']} frames annotated before "
+                     "every clock had locked (timing_unlocked)")
+    else:
+        lines.append(f"  timing        {clocks}: every frame within the timing figure (none timing_unlocked)")
+    if s.get("start") == "cold":
+        lines.append("  cold start    no clock pre-roll: the clocks warm up during this take (a service waits for "
+                     "'ready' before record start)")
     w = s["writer"]
     files = s["files"] or []
     lines.append(f"  recording     {', '.join(files)} ({(w.get('bytes') or 0) / 1e6:.1f} MB, {w.get('annotations')} "
@@ -115,7 +126,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         with np.load(truth_path) as z:
             truth = {k: z[k] for k in z.files}
     built = build_service(config, loaded.shape, loaded.calibration, pace="realtime" if args.realtime else "fast",
-                          loop=False)
+                          loop=False, session_preroll=not args.cold)
     results: list[FrameResult] = []
     built.pipeline.on_results = lambda rs: results.extend(r for r in rs if isinstance(r, FrameResult))
     service = built.service
@@ -127,7 +138,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except OSError as exc:  # e.g. the control socket cannot be created
         raise CliError(f"cannot start the demo service: {exc}") from None
     try:
-        service.handle({"cmd": "record.start", "subject": "demo", "session": "demo", "mode": "schemed"})
+        # cold: the clocks have seen nothing yet, so the start is forced (an operator would wait for "ready")
+        service.handle({"cmd": "record.start", "subject": "demo", "session": "demo", "mode": "schemed",
+                        "force": bool(args.cold)})
         service.handle({"cmd": "mark", "text": "demo: recording started"})
         built.world.release()
         while not built.pipeline.wait_drained(0.25):
@@ -141,6 +154,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     finally:
         service.shutdown()
     summary = _summary(proc_status, pipe_status, results, truth, session, time.monotonic() - t0)
+    summary["start"] = "cold" if args.cold else "clock pre-roll"
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -152,9 +166,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser("demo", help="the whole service on the bundled session (no hardware needed)",
                               formatter_class=argparse.RawDescriptionHelpFormatter, description=DESCRIPTION,
                               epilog="examples:\n  bighand-capture demo\n  bighand-capture demo --out /tmp/demo --realtime\n"
+                                     "  bighand-capture demo --cold   # the clock warm-up, labelled\n"
                                      "  bighand-capture run --config fixtures/demo/config.toml   # the live service on the same mocks")
     p.add_argument("--out", metavar="DIR", help="where the recording goes (default: a new temporary directory)")
     p.add_argument("--realtime", action="store_true", help="pace the session like live capture")
     p.add_argument("--config", metavar="PATH", help=argparse.SUPPRESS)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--cold", action="store_true",
+                   help="start the clocks cold (no pre-roll): shows the warm-up and timing_unlocked frames")
     p.set_defaults(func=cmd_demo)

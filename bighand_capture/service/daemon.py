@@ -18,6 +18,7 @@ entry points (start/stop recording, mark, status).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import signal
 import threading
@@ -87,7 +88,7 @@ class Service:
         cmd = request["cmd"]
         allowed = {"cmd", "id"} | {
             "status": set(),
-            "record.start": {"subject", "session", "mode"},
+            "record.start": {"subject", "session", "mode", "force"},
             "record.stop": set(),
             "mark": {"text"},
         }.get(cmd, set())
@@ -101,7 +102,7 @@ class Service:
                 return self.status()
             if cmd == "record.start":
                 return self.record_start(request.get("subject"), request.get("session"),
-                                         request.get("mode", "schemed"))
+                                         request.get("mode", "schemed"), force=request.get("force", False))
             if cmd == "record.stop":
                 try:
                     return self.pipeline.stop_recording("record stop")
@@ -116,10 +117,15 @@ class Service:
         except SessionError as exc:
             raise ControlError("bad_request", str(exc)) from None
 
-    def record_start(self, subject: object, session: object, mode: object) -> dict[str, Any]:
-        """Validate names and start a session; errors name the bad field."""
+    def record_start(self, subject: object, session: object, mode: object, *, force: object = False) -> dict[str, Any]:
+        """Validate names and start a session; errors name the bad field. During a clock warm-up the start
+        is refused with how long to wait, unless ``force`` (the take's frames are then timing_unlocked)."""
         if self.state != "running":
             raise ControlError("not_ready", f"the service is {self.state}")
+        if not isinstance(force, bool):
+            raise ControlError("bad_request", f"record.start: force must be true or false, not {force!r}")
+        if not force:
+            self._refuse_during_warmup()
         subject_s = validate_name("subject", subject)
         session_s = validate_name("session", session if session is not None else default_session_name())
         mode_s = validate_mode(mode)
@@ -145,6 +151,24 @@ class Service:
             raise ControlError("io_error", f"cannot open the recording in {directory}: {exc}") from None
         self.notifier.status(f"recording {subject_s}/{session_s}")
         return info.to_dict()
+
+    def _refuse_during_warmup(self) -> None:
+        """Raise ``warming_up`` naming how long to wait and which clocks, while any clock is not timing-locked.
+
+        Why refuse rather than record: every frame of a take started now would be annotated timing_unlocked
+        (its pose times outside the 20 us figure), and an operator learns that only from inspect afterwards;
+        realsense-viewer and ros2 bag start at once, but they record raw streams with no timing figure to
+        keep. ``--force`` records anyway (e.g. a test take), flagged as such."""
+        ready, left_s = self.pipeline.timing_readiness()
+        if ready:
+            return
+        streams = self.pipeline.processor_status().get("timing", {}).get("streams", [])
+        waiting = [f"{s['name']} {math.ceil(s.get('warmup_remaining_s') or 1.0)} s" for s in streams if not s.get("locked")]
+        if not any(s.get("name") == "camera" for s in streams):
+            waiting.append("camera: no frame yet")
+        raise ControlError("warming_up", f"the clock models are warming up: {math.ceil(left_s)} s to go ({', '.join(waiting)}); "
+                                         "every frame recorded before is annotated timing_unlocked. Wait for "
+                                         "'ready' in the status, or record start --force to record anyway")
 
     # -- status -------------------------------------------------------------------------------------------
 

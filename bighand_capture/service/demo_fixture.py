@@ -23,7 +23,7 @@ import numpy as np
 from bighand_capture import __version__
 from bighand_capture.calibration.file import Calibration, Provenance
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
-from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, SyntheticSession, generate
+from bighand_capture.service.demo_session import FIXTURE_SPEC, SENSOR_PORTS, DemoSpec, SyntheticSession, generate
 from drivers.depth.frame import DepthFrame
 
 CONFIG_TEMPLATE = """\
@@ -97,9 +97,11 @@ sessions for benchmarks and soaks.
   a synthetic right hand going through extremal-pose transitions (fingers maximally bent or extended)
   and viewpoint changes, its six sensor poses by forward kinematics, encoded with the driver's record
   encoder (group mode, POSITION/QUATERNION), two units on one drifting cycle clock with USB-like
-  bursty reads and a few records lost on the wire; 60 fps depth rendered from the same hand (capsules,
+  bursty reads; 60 fps depth rendered from the same hand (capsules,
   noise, missing pixels) on the camera's own drifting clock. Session metadata `config.mock.loop.*` tells
-  the mock devices how to loop it seamlessly.
+  the mock devices how to loop it seamlessly. Nothing is lost on the wire (a loop loses nothing), and the
+  session carries a 30 s clock pre-roll (`/timing/clock_preroll`: the same rig simulated before it), so
+  the mock devices start with warmed clocks: `demo` and `run` are locked from the first frame.
 - `hand.toml`, `calibration.toml`: the subject's hand shape and the exact tracker->camera calibration.
 - `truth.npz`: per frame the sequence number, true exposure time (ns) and true joints in camera mm.
 - `config.toml`: an ordinary service config with `[devices] mode = "mock"` on session.mcap.
@@ -134,6 +136,11 @@ def write_session_mcap(path: Path, session: SyntheticSession, compression: str =
                             **{f"mock.loop.{k}": repr(v) for k, v in session.loop.items()}}),
     )
     w.start()
+    pre = session.clock_preroll
+    if len(pre):
+        # as a recording started after the clocks' warm-up: its pre-roll first (mock devices start from it)
+        while not w.put_clock_preroll(int(pre.host_ns[-1]), pre):
+            pass
     n_reads = n_frames = 0
     for ev in session.events():
         if isinstance(ev, DepthFrame):
@@ -148,7 +155,7 @@ def write_session_mcap(path: Path, session: SyntheticSession, compression: str =
     return {"reads": n_reads, "frames": n_frames, "bytes": stats.bytes_written, "dropped": dict(stats.dropped)}
 
 
-def write_demo_fixture(out: str | Path, spec: DemoSpec = DemoSpec()) -> dict[str, Any]:
+def write_demo_fixture(out: str | Path, spec: DemoSpec = FIXTURE_SPEC) -> dict[str, Any]:
     """Generate and write the whole fixture directory; returns a summary."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -164,6 +171,7 @@ def write_demo_fixture(out: str | Path, spec: DemoSpec = DemoSpec()) -> dict[str
         camera_latency_us=spec.camera_floor_ns / 1000.0, sensors=sensors))
     summary = write_session_mcap(out / "session.mcap", session)
     summary["duration_s"] = spec.duration_s
+    summary["clock_preroll_s"] = round(session.clock_preroll.span_ns / 1e9, 3)
     (out / "README.md").write_text(README.format(summary=json.dumps(summary, indent=2)))
     return summary
 

@@ -17,7 +17,12 @@ What it makes, and from what (so the demo exercises every stage on data with a k
 - depth frames rendered from the same hand (``service.render``: capsules, noise, invalid pixels) with
   device timestamps on the camera's own clock;
 - the truth: joints in camera mm at each frame's true exposure time, kept in ``truth.npz`` so the demo
-  can state the annotation error.
+  can state the annotation error;
+- a clock pre-roll (``DemoSpec.preroll_s``, the bundled fixture 30 s): the same rig simulated for that
+  long before the session, its clock observations (tracker counters and arrivals, camera device times
+  and arrivals) written as the session's ``/timing/clock_preroll``, as a recording started after the
+  clocks' warm-up carries it. Mock devices playing the session start the clocks from it, so the demo and
+  ``run`` on the fixture are locked from their first frame (a cold start is ``demo --cold``).
 
 ``python -m bighand_capture.service.demo_session --out fixtures/demo`` rewrites the fixture (4 s);
 ``--duration-s 600 --out /tmp/soak`` makes a long session for benchmarks and soaks.
@@ -41,7 +46,8 @@ from bighand_capture.hand.names import N_DOF
 from bighand_capture.hand.shape import HandMeasurements, HandShape, measurements_template, shape_from_measurements
 from bighand_capture.calibration.intrinsics import PRESETS, Intrinsics
 from bighand_capture.service.render import SensorModel, render_frame
-from bighand_capture.sim.streams import JITTER_MODELS, SimConfig, simulate
+from bighand_capture.sim.streams import JITTER_MODELS, CameraStream, SimConfig, SimStreams, UnitStream, simulate
+from bighand_capture.timing.preroll import CAMERA_STREAM, ClockPreroll
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.decoder import encode_record
 from drivers.trakstar.types import RecordFormat
@@ -88,6 +94,12 @@ class DemoSpec:
     frame_loss_probability: float = 0.004
     intrinsics: Intrinsics = field(default_factory=lambda: PRESETS["sr300"])  # the SR300 the paper used
     sensor: SensorModel = field(default_factory=lambda: SensorModel(wall_mm=None))
+    preroll_s: float = 0.0  # clock pre-roll simulated before the session (0: a cold start)
+
+
+#: the bundled fixture (fixtures/demo): locked from the first frame (a 30 s clock pre-roll), and nothing lost
+#: on the wire, so that `run` on it loops without a loss per pass (the dashboard can be green)
+FIXTURE_SPEC = DemoSpec(preroll_s=30.0, lost_records=0, frame_loss_probability=0.0)
 
 
 def demo_hand_shape() -> HandShape:
@@ -171,6 +183,7 @@ class SyntheticSession:
     lost_records: list[tuple[int, int, int]]  # (unit, report index, port) dropped on the wire
     t0_ns: int
     loop: dict[str, float] = field(default_factory=dict)  # how to play the session in a seamless loop
+    clock_preroll: ClockPreroll = field(default_factory=ClockPreroll.empty)  # clock observations before t0_ns
 
 
     def frames(self) -> Iterator[DepthFrame]:
@@ -229,6 +242,30 @@ def loop_parameters(sim: Any) -> dict[str, float]:
     return out
 
 
+def split_preroll(sim: SimStreams, split_ns: int) -> tuple[SimStreams, ClockPreroll]:
+    """The observations arriving before ``split_ns`` as a clock pre-roll (arrival order, the tracker counters
+    restarted: the session's decoders count from 0), and the session from ``split_ns`` on (counters and frame
+    sequence from 0)."""
+    ev = sim.events[sim.events[:, 0] < split_ns]
+    stream = np.where(ev[:, 1] >= 0, ev[:, 1], CAMERA_STREAM).astype(np.int64)
+    value = np.empty(len(ev), np.int64)
+    units = []
+    for us in sim.units:
+        m = ev[:, 1] == us.unit
+        value[m] = us.counter[ev[m, 2]]
+        keep = us.host_ns >= split_ns
+        c = us.counter[keep]
+        units.append(UnitStream(us.unit, c - c[0], us.host_ns[keep], us.true_ns[keep], us.sensors))
+    cam = sim.camera
+    m = ev[:, 1] < 0
+    value[m] = cam.device_time_ns[ev[m, 2]]
+    keep = cam.host_ns >= split_ns
+    fid = cam.frame_id[keep]
+    camera = CameraStream(fid - fid[0], cam.device_time_ns[keep], cam.host_ns[keep], cam.true_ns[keep])
+    pre = ClockPreroll(stream, value, ev[:, 0].copy(), TimestampDomain.HARDWARE.value if m.any() else "")
+    return SimStreams(sim.config, units, camera), pre.with_counters_restarted()
+
+
 def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> SyntheticSession:
     """Make a synthetic session (deterministic for a given spec)."""
     shape = shape or demo_hand_shape()
@@ -236,11 +273,15 @@ def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> Syn
     r_cam, t_cam = camera_extrinsics(spec.hand_distance_mm)
     period_ns = 1e9 / (3.0 * spec.measurement_rate_hz)
     sim = simulate(SimConfig(
-        duration_s=spec.duration_s, seed=spec.seed, jitter=JITTER_MODELS["usb_bursty"], units=2,
+        duration_s=spec.duration_s + spec.preroll_s, seed=spec.seed, jitter=JITTER_MODELS["usb_bursty"], units=2,
         sensors_per_unit=3, period_ns=period_ns, tracker_floor_ns=spec.tracker_floor_ns, start_cycle=(0, 0),
         camera_floor_ns=spec.camera_floor_ns, camera_wrap_ns=None, frame_loss_probability=spec.frame_loss_probability,
     ))
     t0 = sim.config.t0_ns
+    preroll = ClockPreroll.empty()
+    if spec.preroll_s > 0:
+        t0 += int(spec.preroll_s * 1e9)
+        sim, preroll = split_preroll(sim, t0)
     # Trim the tracker streams to the whole number of reports nearest to the camera's span, so that the
     # session loops seamlessly (mock devices): every device then shifts by (almost) the same time per loop
     # and by a whole number of its own periods (see loop_parameters).
@@ -285,18 +326,23 @@ def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> Syn
                             frame_true_ns=cam.true_ns.copy(), frame_host_ns=cam.host_ns.copy(),
                             frame_device_ns=cam.device_time_ns.copy(), frame_sequence=cam.frame_id.copy(),
                             truth_joints_cam_mm=joints_cam, lost_records=sorted(lost), t0_ns=int(t0),
-                            loop=loop_parameters(sim))
+                            loop=loop_parameters(sim), clock_preroll=preroll)
 
 
 def _main() -> None:  # pragma: no cover - thin CLI; the writer part is in write_demo_fixture
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("fixtures/demo"))
-    p.add_argument("--duration-s", type=float, default=4.0)
-    p.add_argument("--seed", type=int, default=2017)
+    p.add_argument("--duration-s", type=float, default=FIXTURE_SPEC.duration_s)
+    p.add_argument("--seed", type=int, default=FIXTURE_SPEC.seed)
+    p.add_argument("--preroll-s", type=float, default=FIXTURE_SPEC.preroll_s,
+                   help="clock pre-roll simulated before the session (0: the session starts cold)")
     args = p.parse_args()
+    from dataclasses import replace
+
     from bighand_capture.service.demo_fixture import write_demo_fixture
 
-    summary = write_demo_fixture(args.out, DemoSpec(duration_s=args.duration_s, seed=args.seed))
+    summary = write_demo_fixture(args.out, replace(FIXTURE_SPEC, duration_s=args.duration_s, seed=args.seed,
+                                                   preroll_s=args.preroll_s))
     print(summary)
 
 

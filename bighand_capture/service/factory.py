@@ -99,10 +99,11 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                   disk_free_bytes: Callable[[Path], int] | None = None,
                   open_file: Callable[[Path], Any] | None = None,
                   trackers: list[TrackerSource] | None = None, camera: DepthSource | None = None,
-                  usb_backend: Any = None, v4l2_os_layer: Any = None) -> Built:
+                  usb_backend: Any = None, v4l2_os_layer: Any = None, session_preroll: bool = True) -> Built:
     """Wire devices -> pipeline -> service for ``config`` (devices may be passed in by tests).
 
-    ``usb_backend`` / ``v4l2_os_layer``: see ``build_devices`` (None: real hardware)."""
+    ``usb_backend`` / ``v4l2_os_layer``: see ``build_devices`` (None: real hardware). ``session_preroll``:
+    mock devices start the clocks from their session's clock pre-roll (False: a cold start)."""
     world = None
     if trackers is None or camera is None:
         trackers, camera, world = build_devices(config, pace=pace, loop=loop, usb_backend=usb_backend,
@@ -139,7 +140,8 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
 
     pipeline = Pipeline(trackers, camera, processor, recorder_factory, sync_queue_capacity=config.queues.sync_items,
                         clock_ns=clock_ns, status_interval_s=config.service.status_interval_s,
-                        n_units=len(config.tracker.units))
+                        n_units=len(config.tracker.units),
+                        initial_preroll=world.clock_preroll if world is not None and session_preroll else None)
     service = Service(config, pipeline, control=control, warm_up=warm_up_codecs)
     service.model_files = model_files  # the same dict: record_start updates it when a reloaded model applies
     return Built(service, pipeline, processor, world)

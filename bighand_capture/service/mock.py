@@ -53,6 +53,7 @@ from bighand_capture.service.devices import (
     TrackerChunk,
     TrackerSource,
 )
+from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame, FrameFlags
 from drivers.trakstar.decoder import RecordDecoder
 from drivers.trakstar.types import RecordFormat, SensorFlags
@@ -97,6 +98,7 @@ class MockWorld:
         self._thread: threading.Thread | None = None
         self._virtual_now = 0
         self._start_offset_ns = start_offset_ns
+        self._base_lock = threading.Lock()
         self.loops_done = 0
         self.events = 0
         self.cpu_s = 0.0  # CPU time of the playback thread (the simulated hardware, not the service)
@@ -111,7 +113,11 @@ class MockWorld:
         count: dict[str, int] = {}
         # tracker raw batches and depth metadata only: no depth image is decoded for the scan
         reader = RecordingReader(self.path)
-        for topic, _, msg, _ in reader.iter_messages(["/tracker/*", S.TOPIC_DEPTH_META]):
+        self.recorded_preroll = ClockPreroll.empty()
+        for topic, _, msg, _ in reader.iter_messages(["/tracker/*", S.TOPIC_DEPTH_META, S.TOPIC_CLOCK_PREROLL]):
+            if topic == S.TOPIC_CLOCK_PREROLL:
+                self.recorded_preroll = S.preroll_from_proto(msg)
+                continue
             if topic.endswith("/raw"):
                 if not msg.arrival_ns:
                     continue
@@ -181,14 +187,31 @@ class MockWorld:
     def release(self) -> None:
         self._go.set()
 
+    def _base_ns(self) -> int:
+        """The shift from session time to the pipeline's clock, fixed by its first use (real-time pace: the
+        session's clock starts 20 ms after that; fast pace: the session's own time)."""
+        with self._base_lock:
+            if self._start_offset_ns is None:
+                self._start_offset_ns = 0 if self.pace == "fast" else time.monotonic_ns() + 20_000_000 - self.first_ns
+            return self._start_offset_ns
+
+    def clock_preroll(self) -> ClockPreroll:
+        """The session's recorded clock pre-roll (its clocks' history before its first item; empty when it has
+        none), on the pipeline's clock: fed to the clock models before the first item, as replay does, so a
+        session recorded after the warm-up plays locked from its first frame."""
+        pre = self.recorded_preroll
+        if not len(pre):
+            return pre
+        return ClockPreroll(pre.stream, pre.value, pre.host_ns + self._base_ns(), pre.camera_domain)
+
     def now_ns(self) -> int:
         """The pipeline's clock: real CLOCK_MONOTONIC when paced, else the session time being played."""
         return time.monotonic_ns() if self.pace == "realtime" else self._virtual_now
 
     def start(self) -> None:
         if self._thread is None:
-            if self._start_offset_ns is None and self.pace == "fast":
-                self._start_offset_ns = 0
+            if self.pace == "fast":
+                self._base_ns()
             self._virtual_now = self.first_ns + (self._start_offset_ns or 0)
             self._thread = threading.Thread(target=self._run, name="mock-world", daemon=True)
             self._thread.start()
@@ -216,9 +239,9 @@ class MockWorld:
         while not self._go.wait(0.1):
             if self._stop.is_set():
                 return
-        if self._start_offset_ns is None:  # real-time pace: the session's clock starts when playback does
-            self._start_offset_ns = time.monotonic_ns() + 20_000_000 - self.first_ns
-        base = self._start_offset_ns or 0
+        # real-time pace: the session's clock starts when playback does, unless the pre-roll fixed it already
+        # (then the first events are late by the hold, and played at once until caught up)
+        base = self._base_ns()
         try:
             while not self._stop.is_set():
                 # the recorded health flags in force per device (port -> SensorFlags): none at the start of

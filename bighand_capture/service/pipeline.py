@@ -303,8 +303,12 @@ class Pipeline:
     def __init__(self, trackers: list[TrackerSource], camera: DepthSource, processor: Processor,
                  recorder_factory: RecorderFactory, *, sync_queue_capacity: int = 8192,
                  clock_ns: ClockNs = time.monotonic_ns, status_interval_s: float = 1.0,
-                 on_event: Callable[[str, str], None] | None = None, n_units: int | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None, n_units: int | None = None,
+                 initial_preroll: Callable[[], ClockPreroll] | None = None) -> None:
         self.clock_ns = clock_ns
+        # the clock history before the first item (mock devices playing a session that carries one), fed
+        # to the clock models at start, before any item
+        self.initial_preroll = initial_preroll
         self.processor = processor
         self.recorder_factory = recorder_factory
         self.status_interval_s = status_interval_s
@@ -503,6 +507,11 @@ class Pipeline:
 
     def start(self) -> None:
         self.started_ns = self.clock_ns()
+        if self.initial_preroll is not None:
+            pre = self.initial_preroll()
+            if len(pre):
+                self.processor.warm_clocks(pre)  # before the sync thread runs: nothing else touches it yet
+                log.info("clock models started from the session's %.0f s clock pre-roll", pre.span_ns / 1e9)
         self._sync_thread.start()
         for d in self.devices:
             d.start()

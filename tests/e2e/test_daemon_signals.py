@@ -49,8 +49,10 @@ def _record_a_while(sock: Path) -> Path:
     with ControlClient(sock) as c:
         r = c.call("record.start", subject="s01", session="sig", mode="schemed")
         c.call("mark", text="before the signal")
-    wait_for(lambda: ((_status(sock) or {}).get("recording", {}).get("depth_frames") or 0) > 40,
-             what="frames being recorded")
+    # frames recorded and annotated (a record start first feeds the clock pre-roll: ~0.5 s of CPU)
+    wait_for(lambda: ((_status(sock) or {}).get("recording", {}).get("depth_frames") or 0) > 40
+             and ((_status(sock) or {}).get("sync", {}).get("decided") or 0) > 40,
+             what="frames being recorded and annotated")
     return Path(r["directory"]) / "sig.mcap"
 
 

@@ -48,7 +48,8 @@ def test_serial_units_record_raw_bytes_and_commands(make_config, pty_units, tmp_
     built.service.start()
     try:
         wait_for(lambda: built.pipeline.status()["devices"][0]["items"] > 20, what="tracker records", timeout_s=60)
-        built.service.handle({"cmd": "record.start", "subject": "s01", "session": "pty"})
+        # a cold start on emulated hardware: the clocks are still warming up (the take is flagged)
+        built.service.handle({"cmd": "record.start", "subject": "s01", "session": "pty", "force": True})
         wait_for(lambda: (built.pipeline.status()["recording"].get("depth_frames") or 0) > 60, what="frames")
         st = built.service.status()
         summary = built.pipeline.stop_recording()

@@ -133,7 +133,8 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
         # streaming for a while before the recording starts: the decoders must restart at record start
         wait_for(lambda: p.status()["devices"][0]["items"] > 200 and p.status()["devices"][1]["items"] > 30,
                  what="both units and the camera to stream")
-        built.service.handle({"cmd": "record.start", "subject": "s01", "session": "usb"})
+        # a cold start on emulated hardware: the clocks are still warming up (the take is flagged)
+        built.service.handle({"cmd": "record.start", "subject": "s01", "session": "usb", "force": True})
         wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
         st = built.service.status()
         summary = p.stop_recording()
