@@ -7,6 +7,7 @@ red on screen is what the journal reports.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from rich.console import Group
@@ -38,6 +39,17 @@ def _bytes_mb(n: Any) -> str:
     return "-" if n is None else f"{n / 1e6:.1f}"
 
 
+def readiness(timing: dict[str, Any]) -> Text:
+    """The header's timing word, where nobody can miss it: "ready" (every clock timing-locked: a recording
+    started now meets the timing figure from its first frame) or "warming up N s" (record start waits)."""
+    if "ready" not in timing:
+        return Text("timing ?", style="dim")
+    if timing["ready"]:
+        return Text(" READY ", style="bold black on green")
+    left = math.ceil(timing.get("warmup_remaining_s") or 1.0)
+    return Text(f" WARMING UP {left} s ", style="bold black on yellow")
+
+
 def render(status: dict[str, Any]) -> Group:
     """All sections of the dashboard for one snapshot."""
     alerts = status.get("alerts", [])
@@ -46,7 +58,8 @@ def render(status: dict[str, Any]) -> Group:
     head = Text()
     head.append("bighand-capture ", style="bold")
     head.append(f"{svc.get('state', '?')}  ", style=STYLE[OK if svc.get("state") == "running" else AMBER])
-    head.append(f"devices: {svc.get('devices_mode', '?')}  uptime {_fmt(svc.get('uptime_s'), '.0f')} s  ")
+    head.append_text(readiness(status.get("timing", {})))
+    head.append(f"  devices: {svc.get('devices_mode', '?')}  uptime {_fmt(svc.get('uptime_s'), '.0f')} s  ")
     if rec.get("active"):
         head.append(f"REC {rec.get('subject')}/{rec.get('session')} ({rec.get('mode')})", style="bold red")
     else:
