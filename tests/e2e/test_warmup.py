@@ -50,8 +50,19 @@ def test_the_bundled_session_starts_locked_and_loops_without_a_loss(make_config)
         assert st["sync"]["paired"] == st["sync"]["decided"] > 400
         assert not [a for a in st["alerts"] if a["key"].startswith(("timing", "devices", "sync"))], st["alerts"]
         built.service.handle({"cmd": "record.start", "subject": "s01", "session": "warm"})  # no refusal
+        n = built.world.loops_done
+        wait_for(lambda: built.world.loops_done >= n + 1, what="a loop recorded")
+        session = built.pipeline.stop_recording("test")
+        for _ in range(2):  # right after the stop (the next epoch's clocks being warmed) and a loop later
+            st = built.service.status()
+            assert st["timing"]["ready"], st["timing"]
+            assert not [a for a in st["alerts"] if a["key"].startswith(("timing", "sync"))], st["alerts"]
+            n = built.world.loops_done
+            wait_for(lambda: built.world.loops_done >= n + 1, what="a loop after the stop")
     finally:
         built.service.shutdown()
+    rep = inspect_recording([Path(p) for p in session["files"]])
+    assert rep["frames"]["timing_unlocked"] == 0 and rep["depth"]["frames"] > 200
 
 
 def test_the_demo_ends_green_and_the_cold_demo_is_labelled(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
