@@ -15,6 +15,9 @@ the clock models are then run for every seed of ``--seeds`` and ``per_seed`` / `
 give the tracker and camera errors per seed and the worst p99 over the seeds (the figure to hold
 under 20 us for every model and stream: the tracker after 10 s, the camera after its warm-up).
 
+What the frames the service marks timing-locked get, per clock source and start condition (cold, replug,
+pre-roll), through the service's own FrameProcessor: bench/timing_lock.py.
+
 Prints one JSON object; the committed copy is bench/results/timing_accuracy.json.
 Usage: python bench/timing_accuracy.py [--duration-s 60] [--seeds 1,2,3,4,5,6,7,8]
 """
