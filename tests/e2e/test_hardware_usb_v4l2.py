@@ -117,7 +117,9 @@ def hardware_config(make_config: Any, tmp_path: Path) -> Path:
     for a, b in (('mode = "mock"', 'mode = "real"'),
                  ("measurement_rate_hz = 240.0", f"measurement_rate_hz = {RATE_HZ}"),
                  ("bound_us = 700", "bound_us = 2500"),  # half a report period at 240 reports/s, and some
-                 ('path = "/dev/null-demo-camera"', 'path = "/dev/video0"')):
+                 ('path = "/dev/null-demo-camera"', 'path = "/dev/video0"'),
+                 # real units: what the first-contact self-test finds (the demo pins its session's)
+                 ('quaternion_convention = "conjugate"', 'quaternion_convention = "auto"')):
         assert a in text, a
         text = text.replace(a, b)
     p = tmp_path / "hw-usb.toml"
@@ -269,13 +271,9 @@ def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_
     from bighand_capture.service.sessions import SessionInfo
     from tests.e2e.conftest import DEMO
 
-    # the demo session's units sent Hamilton quaternions (made before the conventions were reviewed): the
-    # hardware source stands in for such a unit, so the config pins what the self-test would have found
-    text = config_path.read_text()
-    assert 'record_format = "POSITION_QUATERNION"' in text
-    config_path.write_text(text.replace('record_format = "POSITION_QUATERNION"',
-                                        'record_format = "POSITION_QUATERNION"\nquaternion_convention = "hamilton"'))
+    # the demo config pins the convention its session was made with (what a self-test would have found)
     config = load_config(config_path)
+    assert config.tracker.quaternion_convention == "conjugate"
     built = build_service(config, load_hand_shape(config.hand.shape), load_calibration(config.hand.calibration),
                           control=False)  # mock devices, never started: only its processor and recorder are used
     src = HardwareTrackerSource(config, RecordFormat[config.tracker.record_format])
