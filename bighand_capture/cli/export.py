@@ -10,11 +10,13 @@ from pathlib import Path
 from bighand_capture.cli.errors import CliError, UsageError
 
 DESCRIPTION = """\
-Export annotated frames in the BigHand2.2M layout, one folder per input file (DIR/<stem>/):
+Export annotated frames in the BigHand2.2M layout, one folder per input file,
+DIR/<subject>/<session>/<file stem>/ (subject and session from the file's metadata):
 image_D%08d.png (16-bit depth in mm), annotation.txt (image name then 63 floats: 21 joints x, y, z in
 camera mm), intrinsics.txt (fx fy cx cy width height). Frames whose joints are not all valid are left
-out unless --include-invalid. Resumable: finished folders are skipped, so re-run after an interruption.
-Files are exported in parallel (--jobs).
+out unless --include-invalid. Resumable: a folder finished from the same file (same SHA-256, recorded in
+its .complete) is skipped, so re-run after an interruption; a folder finished from a different file is
+refused. Files are exported in parallel (--jobs).
 """
 EPILOG = """\
 examples:
@@ -82,17 +84,27 @@ def _pngs_in(folder: Path) -> int:
 def run(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
-    from bighand_capture.recording.export import export_file
+    from bighand_capture.recording.export import ExportError, export_file, export_folder
 
     for f in args.files:
         if not f.is_file():
             raise UsageError(f"{f} does not exist")
     if args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
-    stems = [f.stem for f in args.files]
-    if len(set(stems)) != len(stems):
+    folders: dict[Path, Path] = {}
+    by_folder: dict[Path, list[Path]] = {}
+    for f in args.files:
+        try:
+            folders[f] = export_folder(f, args.output)
+        except ExportError as exc:
+            raise CliError(str(exc)) from None
+        by_folder.setdefault(folders[f], []).append(f)
+    clashes = [(d, fs) for d, fs in by_folder.items() if len(fs) > 1]
+    if clashes:
         raise UsageError(
-            "two input files have the same name; their export folders would collide"
+            "input files would be exported to the same folder (same subject, session and file "
+            "name): "
+            + "; ".join(f"{', '.join(map(str, fs))} -> {d}" for d, fs in clashes)
         )
     args.output.mkdir(parents=True, exist_ok=True)
     failures = []
@@ -102,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             f: progress.add_task(f.name, total=_depth_frames(f)) for f in args.files
         }
         futures = {
-            pool.submit(export_file, f, args.output, args.include_invalid): f
+            pool.submit(export_file, f, args.output, args.include_invalid, folders[f]): f
             for f in args.files
         }
         pending = set(futures)
@@ -110,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             running = {futures[fut] for fut in pending}
             for f in running:
-                progress.update(tasks[f], completed=_pngs_in(args.output / f.stem))
+                progress.update(tasks[f], completed=_pngs_in(folders[f]))
             for fut in done:
                 src = futures[fut]
                 try:

@@ -1,16 +1,21 @@
 """Export recordings to the BigHand2.2M layout (what `bighand-capture export` writes).
 
-Per input file, a folder ``DIR/<file stem>/`` with
+Per input file, a folder ``DIR/<subject>/<session>/<file stem>/`` (subject and session from the file's
+session metadata, so sessions of the same name from different subjects never meet) with
   - ``image_D%08d.png``: depth as 16-bit PNG in millimetres (numbered from 1 in file order),
   - ``annotation.txt``: one line per image: the image name then 63 floats, the 21 joints' x y z in
     camera coordinates, mm, in the BigHand2.2M joint order,
   - ``intrinsics.txt``: ``fx fy cx cy width height`` (pixels) from /camera/calibration,
-  - ``.complete``: written last; a folder with it is skipped on a re-run (resumable).
+  - ``.complete``: written last, JSON: the source file(s) with their SHA-256 and the counts. A folder
+    with it is skipped on a re-run when its source has the same content (resumable), and refused when
+    it was completed from a different file (never silently taken for this one's export).
 Images are written to a temporary name and renamed, so an interrupted export never leaves a torn PNG.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,12 +24,18 @@ import cv2
 import numpy as np
 
 from bighand_capture.recording import schemas as S
-from bighand_capture.recording.reader import RecordingReader
+from bighand_capture.recording.reader import RecordingError, RecordingReader
 from bighand_capture.recording.writer import rotated_path
+from bighand_capture.service.sessions import SessionError, validate_name
 
 COMPLETE_MARKER = ".complete"
 ANNOTATION_FILE = "annotation.txt"
 INTRINSICS_FILE = "intrinsics.txt"
+COMPLETE_FORMAT = 1  # version of the .complete JSON (docs/FORMAT.md, export layout)
+
+
+class ExportError(Exception):
+    """A file cannot be exported where asked: the message names the file(s) and the folder."""
 
 
 @dataclass(slots=True)
@@ -53,18 +64,81 @@ def _next_in_set(src: Path) -> Path:
     return rotated_path(src, 1)
 
 
+def export_folder(src: Path, out_dir: Path) -> Path:
+    """Where ``src`` is exported: ``out_dir/<subject>/<session>/<file stem>``, from its session metadata.
+
+    Raises ExportError when the file has no session metadata or its names are not safe path parts
+    (the service only records names that are).
+    """
+    try:
+        info = RecordingReader([src], rotated=False).read_session()
+    except (RecordingError, OSError) as exc:
+        raise ExportError(f"{src}: {exc}") from None
+    try:
+        subject = validate_name("subject", info.subject)
+        session = validate_name("session", info.session)
+    except SessionError as exc:
+        raise ExportError(
+            f"{src}: its session metadata cannot name an export folder ({exc})"
+        ) from None
+    return out_dir / subject / session / src.stem
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's content (what ``.complete`` records to recognise its source)."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def read_complete(folder: Path) -> dict | None:
+    """The ``.complete`` record of an export folder, or None when the folder is not finished.
+
+    Raises ExportError when the marker exists but is not this format's JSON (e.g. written by an
+    older version that did not record its source): such a folder cannot be matched to a file.
+    """
+    path = folder / COMPLETE_MARKER
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    try:
+        rec = json.loads(text)
+        rec["source"]["sha256"]
+    except (ValueError, KeyError, TypeError):
+        raise ExportError(
+            f"{path} does not record which file it was exported from; move the folder away or "
+            f"delete it to export again"
+        ) from None
+    return rec
+
+
 def export_file(
-    src: Path, out_dir: Path, include_invalid: bool = False
+    src: Path,
+    out_dir: Path,
+    include_invalid: bool = False,
+    folder: Path | None = None,
 ) -> ExportResult:
     """Export one recording file; frames whose joints are not all valid are skipped unless asked.
 
+    ``folder`` defaults to ``export_folder(src, out_dir)``. A folder already completed from a file
+    with the same content is skipped; one completed from another file raises ExportError naming
+    both (two subjects' sessions of the same name must never be taken for each other).
     The annotations of a file's last frames are in the next file of its rotated set when the writer
     rotated between a frame and its annotation; that file, if present, is read up to them. Every
     depth frame not exported is counted by reason in the result (and the ``.complete`` marker).
     """
-    folder = out_dir / src.stem
-    if (folder / COMPLETE_MARKER).exists():
-        return ExportResult(src, folder, 0, 0, True, [])
+    if folder is None:
+        folder = export_folder(src, out_dir)
+    digest = file_sha256(src)
+    done = read_complete(folder)
+    if done is not None:
+        if done["source"]["sha256"] == digest:
+            return ExportResult(src, folder, 0, 0, True, [])
+        raise ExportError(
+            f"{folder} was completed from {done['source'].get('path')!s} (sha256 "
+            f"{done['source']['sha256'][:12]}...), not from {src} (sha256 {digest[:12]}...): a "
+            f"different recording of the same subject and session; export it to another directory"
+        )
     folder.mkdir(parents=True, exist_ok=True)
     nxt = _next_in_set(src)
     reader = RecordingReader([src, nxt] if nxt.is_file() else [src], rotated=False)
@@ -124,11 +198,23 @@ def export_file(
         problems.append(
             f"{src}: {without_annotation} depth frames have no annotation (not exported)"
         )
-    (folder / COMPLETE_MARKER).write_text(
-        f"{n} frames\n{skipped} with invalid joints left out\n{rejected} rejected by sync\n"
-        f"{without_joints} without joints\n{without_annotation} without annotation\n"
-        f"{timing_unlocked} exported while a clock model was not yet locked\n"
-    )
+    record = {
+        "format": COMPLETE_FORMAT,
+        "source": {"path": str(src.resolve()), "sha256": digest},
+        # the next file of the set, read only for the annotations of this file's last frames
+        "next_file": (
+            {"path": str(nxt.resolve()), "sha256": file_sha256(nxt)} if nxt.is_file() else None
+        ),
+        "frames": n,
+        "left_out": {
+            "invalid_joints": skipped,
+            "rejected_by_sync": rejected,
+            "without_joints": without_joints,
+            "without_annotation": without_annotation,
+        },
+        "timing_unlocked": timing_unlocked,
+    }
+    _atomic_write(folder / COMPLETE_MARKER, json.dumps(record, indent=2) + "\n")
     return ExportResult(
         src,
         folder,

@@ -102,14 +102,20 @@ def make_records(k: int) -> list[TrackerRecord]:
 
 
 def write_session(
-    path: Path, n_frames: int = 20, seed: int = 0, **config
+    path: Path,
+    n_frames: int = 20,
+    seed: int = 0,
+    *,
+    subject: str = "s01",
+    session_name: str = "t",
+    **config,
 ) -> tuple[RecordingWriter, dict]:
     """Write a synthetic session; returns the writer (closed) and what was put, for comparison."""
     rng = np.random.default_rng(seed)
     session = SessionInfo(
         OFFSET_NS,
-        subject="s01",
-        session="t",
+        subject=subject,
+        session=session_name,
         mode="random",
         software_version="0.1.0",
         devices={"camera.model": "SR300"},

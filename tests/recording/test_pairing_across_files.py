@@ -25,7 +25,7 @@ def _lagged_session(
     path: Path, n_frames: int, unannotated_tail: int = 0, **config
 ) -> tuple:
     rng = np.random.default_rng(42)
-    w = RecordingWriter(WriterConfig(path, **config), SessionInfo(OFFSET_NS))
+    w = RecordingWriter(WriterConfig(path, **config), SessionInfo(OFFSET_NS, subject="s01", session="x"))
     w.start()
     frames, anns = [], []
     for k in range(n_frames):

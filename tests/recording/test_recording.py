@@ -538,7 +538,10 @@ def test_export_matches_annotations_and_resumes(tmp_path: Path) -> None:
     wanted = [a for a in put["annotations"] if a.annotated and a.joint_valid.all()]
     assert res.frames == len(wanted) > 0
     assert res.timing_unlocked == sum(not a.timing_locked for a in wanted) > 0
-    assert "exported while a clock model was not yet locked" in (res.folder / ".complete").read_text()
+    assert res.folder == tmp_path / "out" / "s01" / "t" / "e"
+    done = json.loads((res.folder / ".complete").read_text())
+    assert done["timing_unlocked"] == res.timing_unlocked
+    assert done["source"]["path"] == str(path.resolve())
     ann = read_annotation_file(res.folder / "annotation.txt")
     assert list(ann) == [f"image_D{i:08d}.png" for i in range(1, len(wanted) + 1)]
     frames = {f.sequence: f for f in put["frames"]}
@@ -584,7 +587,7 @@ def test_cli_inspect_recover_export(
     assert (
         cli_main(["export", str(path), "-o", str(tmp_path / "ds"), "--jobs", "1"]) == 0
     )
-    assert (tmp_path / "ds" / "c" / ".complete").exists()
+    assert (tmp_path / "ds" / "s01" / "t" / "c" / ".complete").exists()
     assert (
         cli_main(
             ["recover", str(tmp_path / "nope.mcap"), "-o", str(tmp_path / "x.mcap")]
