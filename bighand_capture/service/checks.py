@@ -176,6 +176,34 @@ def _check_usb_unit(index: int, serial: str | None, backend: Any = None) -> Chec
                                                       f"tracker.units[{index}].serial against `bighand-capture devices`")
 
 
+def check_serial_lines(config: Config) -> list[CheckResult]:
+    """Each RS-232 unit's line carries the configured stream (rate, sensors, record format), before connecting.
+
+    The same refusal the unit control makes (``drivers.trakstar.unit.check_line_capacity``), found here
+    without opening a port: six sensors at 720 records/s need USB.
+    """
+    from drivers.trakstar.serial_transport import bytes_per_s
+    from drivers.trakstar.types import RecordFormat
+    from drivers.trakstar.unit import ConfigurationError, check_line_capacity
+
+    fmt = RecordFormat[config.tracker.record_format]
+    out = []
+    for i, u in enumerate(config.tracker.units):
+        if u.transport != "serial":
+            continue
+        ports = [m.port for m in config.tracker.sensors.values() if m.unit == i]
+        name = f"tracker unit {i} line"
+        try:  # group mode streams ports 0..max together
+            need = check_line_capacity(rate_hz=config.tracker.measurement_rate_hz, n_sensors=max(ports, default=0) + 1,
+                                       fmt=fmt, line_bytes_per_s=bytes_per_s(u.baudrate),
+                                       description=f"{u.port} at {u.baudrate} baud")
+        except ConfigurationError as exc:
+            out.append(CheckResult(name, False, f"{exc} (tracker.measurement_rate_hz, tracker.units[{i}].baudrate)"))
+        else:
+            out.append(CheckResult(name, True, f"{need / 1000:.1f} of {bytes_per_s(u.baudrate) / 1000:.1f} kB/s"))
+    return out
+
+
 def check_tracker_connects(config: Config, *, usb_backend: Any = None, timeout_s: float = 10.0) -> list[CheckResult]:
     """Connect to every configured unit with the driver (identify, configure, stream) and stop again.
 
@@ -262,8 +290,9 @@ def run_checks(config: Config, *, disk_free_bytes: Any = None, usb_backend: Any 
                ) -> tuple[list[CheckResult], Loaded]:
     """Run every check; raise StartupError if any failed, else return the results and loaded files.
 
-    Real devices: when every configured device is present, the tracker units are also connected to once
-    (``check_tracker_connects``, bounded by ``tracker_connect_timeout_s``; None skips it).
+    Real devices: when every other check passed (camera, files, disk, socket and serial line capacity
+    included), the tracker units are also connected to once (``check_tracker_connects``, bounded by
+    ``tracker_connect_timeout_s``; None skips it): no unit is set streaming by a start that fails anyway.
     ``usb_backend``/``v4l2_os_layer``: see ``check_devices``."""
     loaded = Loaded()
     # The socket first: a second service must not open (and so disturb) the devices a live one is using.
@@ -272,12 +301,13 @@ def run_checks(config: Config, *, disk_free_bytes: Any = None, usb_backend: Any 
         raise StartupError([sock])
     results = [check_hand(config, loaded), check_calibration(config, loaded)]
     results += check_recording_dir(config, disk_free_bytes)
-    devices = check_devices(config, usb_backend=usb_backend, v4l2_os_layer=v4l2_os_layer)
-    results += devices
-    if (config.devices.mode != "mock" and tracker_connect_timeout_s is not None
-            and all(r.ok for r in devices if r.name.startswith("tracker"))):
-        results += check_tracker_connects(config, usb_backend=usb_backend, timeout_s=tracker_connect_timeout_s)
+    results += check_devices(config, usb_backend=usb_backend, v4l2_os_layer=v4l2_os_layer)
+    if config.devices.mode != "mock":
+        results += check_serial_lines(config)
     results.append(sock)
+    if (config.devices.mode != "mock" and tracker_connect_timeout_s is not None
+            and all(r.ok for r in results)):
+        results += check_tracker_connects(config, usb_backend=usb_backend, timeout_s=tracker_connect_timeout_s)
     if not all(r.ok for r in results):
         raise StartupError(results)
     return results, loaded

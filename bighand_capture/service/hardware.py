@@ -263,7 +263,7 @@ class HardwareTrackerSource(TrackerSource):
 
 def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) -> list[Any]:
     """The driver's ``UnitSpec`` of every configured unit (``usb_backend``: see HardwareTrackerSource)."""
-    from drivers.trakstar.serial_transport import SerialTransport
+    from drivers.trakstar.serial_transport import SerialTransport, bytes_per_s
     from drivers.trakstar.tracker import UnitSpec
     from drivers.trakstar.unit import UnitConfig
     from drivers.trakstar.usb_transport import UsbTransport
@@ -272,13 +272,16 @@ def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) ->
     specs = []
     for i, u in enumerate(cfg.tracker.units):
         ports = tuple(sorted(m.port for m in cfg.tracker.sensors.values() if m.unit == i))
+        line_bytes_per_s = None  # USB: no limit the unit could exceed
         if u.transport == "usb":
             def opener(serial: str | None = u.serial) -> Any:
                 return UsbTransport.open(serial_number=serial, backend=usb_backend)
         else:
             def opener(port: str | None = u.port, baud: int = u.baudrate) -> Any:
                 return SerialTransport(port or "", baud)
-        specs.append(UnitSpec(open_transport=opener, name=f"unit{i}",
+            # as drivers.trakstar.tracker.serial_unit_spec: the unit control refuses a stream the line cannot carry
+            line_bytes_per_s = bytes_per_s(u.baudrate)
+        specs.append(UnitSpec(open_transport=opener, name=f"unit{i}", line_bytes_per_s=line_bytes_per_s,
                               config=UnitConfig(rate_hz=cfg.tracker.measurement_rate_hz, fmt=fmt, ports=ports)))
     return specs
 

@@ -70,3 +70,24 @@ def test_serial_units_record_raw_bytes_and_commands(make_config, pty_units, tmp_
     assert res.frames == report["depth"]["frames"] and res.reads > 0
     # (not bit for bit: the driver's decoder keeps its report counter from before the recording started;
     # the mock devices rebase theirs at record start, see Pipeline epochs)
+
+
+def test_service_tracker_refuses_a_stream_the_serial_line_cannot_carry(make_config, pty_units,
+                                                                       tmp_path: Path) -> None:
+    """The service's own tracker source (not only the start-up checks) applies the RS-232 capacity
+    refusal: 4 sensors at 240 Hz on 115200 baud fail the unit with the rate that fits, not stream late."""
+    text = make_config().read_text().replace('mode = "mock"', 'mode = "real"')  # 240 Hz as shipped
+    text = text.replace('transport = "usb"\nserial = "DEMO-UNIT-0"', f'transport = "serial"\nport = "{pty_units[0]}"')
+    text = text.replace('transport = "usb"\nserial = "DEMO-UNIT-1"', f'transport = "serial"\nport = "{pty_units[1]}"')
+    cfg_path = tmp_path / "hw.toml"
+    cfg_path.write_text(text)
+    tracker = HardwareTrackerSource(load_config(cfg_path), RecordFormat.POSITION_QUATERNION)
+    tracker.open()
+    try:
+        assert not tracker.wait_connected(30.0)  # returns at the refusal: the unit failed for good
+        counters = tracker.counters()
+    finally:
+        tracker.close()
+    assert counters["unit0_state"] == "failed"
+    assert "carries 11.5 kB/s but 4 sensor(s) at 240 Hz" in counters["unit0_last_error"]
+    assert "Use USB for 720 records/s per sensor" in counters["unit0_last_error"]

@@ -33,6 +33,14 @@ def _real_config(make_config, tmp_path: Path, units: str) -> Path:
     return p
 
 
+def _serial_config(path: Path, rate_hz: int = 20) -> Path:
+    """``path`` at a measurement rate 115200 baud carries (4 sensors at 20 Hz) and a camera node that
+    exists, so only what a test is about can fail."""
+    text = path.read_text().replace("measurement_rate_hz = 80", f"measurement_rate_hz = {rate_hz}")
+    path.write_text(text.replace('path = "/dev/null-demo-camera"', 'path = "/dev/null"'))
+    return path
+
+
 def _usb_backend(*serials: str) -> EmulatedUsbBackend:
     system = EmulatedSystem(len(serials), [4, 2][: len(serials)], origin_ns=time.monotonic_ns())
     return EmulatedUsbBackend([EmulatedUsbDevice(system.units[i], s, clock=RealClock(), address=2 + i,
@@ -80,7 +88,7 @@ def test_serial_unit_that_does_not_answer_fails_with_what_to_check(make_config, 
     try:
         ports = [os.ttyname(slave) for _, slave in ptys]
         units = "".join(f'[[tracker.units]]\ntransport = "serial"\nport = "{p}"\n' for p in ports)
-        config = load_config(_real_config(make_config, tmp_path, units))
+        config = load_config(_serial_config(_real_config(make_config, tmp_path, units)))
         with pytest.raises(StartupError) as info:
             run_checks(config, tracker_connect_timeout_s=1.0)
     finally:
@@ -141,3 +149,43 @@ def test_socket_path_too_long_for_sun_path_is_named(make_config, tmp_path: Path)
     config = replace(config, control=replace(config.control, socket=long_sock))
     with pytest.raises(StartupError, match=r"bytes long; a Unix socket path has at most 107"):
         run_checks(config)
+
+
+def test_no_unit_streams_when_another_check_fails(make_config, tmp_path: Path) -> None:
+    """The camera is missing: the checks fail on it without configuring or streaming any tracker unit
+    (the connection check comes only after every other check passed)."""
+    units = ('[[tracker.units]]\ntransport = "usb"\nserial = "DEMO-UNIT-0"\n'
+             '[[tracker.units]]\ntransport = "usb"\nserial = "DEMO-UNIT-1"\n')
+    config = load_config(_real_config(make_config, tmp_path, units))  # camera /dev/null-demo-camera: absent
+    backend = _usb_backend("DEMO-UNIT-0", "DEMO-UNIT-1")
+    with pytest.raises(StartupError) as info:
+        run_checks(config, usb_backend=backend, tracker_connect_timeout_s=30.0)
+    failed = [r.name for r in info.value.results if not r.ok]
+    assert failed == ["camera"]
+    assert not any(r.name.endswith("connects") for r in info.value.results)
+    for serial in ("DEMO-UNIT-0", "DEMO-UNIT-1"):
+        unit = backend.device(serial).unit
+        assert unit.reports_sent == 0 and not unit.group_mode  # never configured, never streamed
+
+
+def test_serial_line_too_slow_for_the_stream_is_refused_before_connecting(make_config, tmp_path: Path) -> None:
+    """Four sensors at 240 Hz (720 records/s each) do not fit 115200 baud: the checks say so, with the
+    rate that fits, and do not open the port (nobody answers behind these ptys)."""
+    ptys = [os.openpty() for _ in range(2)]
+    try:
+        ports = [os.ttyname(slave) for _, slave in ptys]
+        units = "".join(f'[[tracker.units]]\ntransport = "serial"\nport = "{p}"\n' for p in ports)
+        config = load_config(_serial_config(_real_config(make_config, tmp_path, units), rate_hz=240))
+        with pytest.raises(StartupError) as info:
+            run_checks(config, tracker_connect_timeout_s=30.0)
+    finally:
+        for master, slave in ptys:
+            os.close(master)
+            os.close(slave)
+    results = {r.name: r for r in info.value.results}
+    line0 = results["tracker unit 0 line"]
+    assert not line0.ok
+    assert f"{ports[0]} at 115200 baud carries 11.5 kB/s but 4 sensor(s) at 240 Hz" in line0.message
+    assert "Use USB for 720 records/s per sensor" in line0.message
+    assert not results["tracker unit 1 line"].ok  # 2 sensors at 240 Hz do not fit either
+    assert not any(name.endswith("connects") for name in results)
