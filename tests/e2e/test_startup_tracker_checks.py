@@ -3,8 +3,10 @@ does not answer (``Tracker.wait_connected`` bounds the wait; the unit's last err
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -39,6 +41,20 @@ def _serial_config(path: Path, rate_hz: int = 20) -> Path:
     text = path.read_text().replace("measurement_rate_hz = 80", f"measurement_rate_hz = {rate_hz}")
     path.write_text(text.replace('path = "/dev/null-demo-camera"', 'path = "/dev/null"'))
     return path
+
+
+@contextlib.contextmanager
+def _silent_serial_units(n: int) -> Iterator[tuple[list[str], str]]:
+    """``n`` serial nodes nobody answers on (ptys whose master side is never read) and their
+    ``[[tracker.units]]`` config text; closed on exit."""
+    ptys = [os.openpty() for _ in range(n)]
+    try:
+        ports = [os.ttyname(slave) for _, slave in ptys]
+        yield ports, "".join(f'[[tracker.units]]\ntransport = "serial"\nport = "{p}"\n' for p in ports)
+    finally:
+        for master, slave in ptys:
+            os.close(master)
+            os.close(slave)
 
 
 def _usb_backend(*serials: str) -> EmulatedUsbBackend:
@@ -84,17 +100,10 @@ def test_usb_unit_with_another_serial_is_named_in_the_message(make_config, tmp_p
 def test_serial_unit_that_does_not_answer_fails_with_what_to_check(make_config, tmp_path: Path) -> None:
     """A serial adapter is present but no unit answers behind it: the presence check passes, the
     connection check does not, and says so."""
-    ptys = [os.openpty() for _ in range(2)]  # nobody ever answers on the master sides
-    try:
-        ports = [os.ttyname(slave) for _, slave in ptys]
-        units = "".join(f'[[tracker.units]]\ntransport = "serial"\nport = "{p}"\n' for p in ports)
+    with _silent_serial_units(2) as (ports, units):
         config = load_config(_serial_config(_real_config(make_config, tmp_path, units)))
         with pytest.raises(StartupError) as info:
             run_checks(config, tracker_connect_timeout_s=1.0)
-    finally:
-        for master, slave in ptys:
-            os.close(master)
-            os.close(slave)
     results = {r.name: r for r in info.value.results}
     for i, port in enumerate(ports):
         assert results[f"tracker unit {i}"].ok  # the node is there
@@ -171,17 +180,10 @@ def test_no_unit_streams_when_another_check_fails(make_config, tmp_path: Path) -
 def test_serial_line_too_slow_for_the_stream_is_refused_before_connecting(make_config, tmp_path: Path) -> None:
     """Four sensors at 240 Hz (720 records/s each) do not fit 115200 baud: the checks say so, with the
     rate that fits, and do not open the port (nobody answers behind these ptys)."""
-    ptys = [os.openpty() for _ in range(2)]
-    try:
-        ports = [os.ttyname(slave) for _, slave in ptys]
-        units = "".join(f'[[tracker.units]]\ntransport = "serial"\nport = "{p}"\n' for p in ports)
+    with _silent_serial_units(2) as (ports, units):
         config = load_config(_serial_config(_real_config(make_config, tmp_path, units), rate_hz=240))
         with pytest.raises(StartupError) as info:
             run_checks(config, tracker_connect_timeout_s=30.0)
-    finally:
-        for master, slave in ptys:
-            os.close(master)
-            os.close(slave)
     results = {r.name: r for r in info.value.results}
     line0 = results["tracker unit 0 line"]
     assert not line0.ok
