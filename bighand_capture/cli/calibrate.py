@@ -22,7 +22,7 @@ from bighand_capture.calibration.correspondences import (
 from bighand_capture.calibration.file import Calibration, Provenance, sha256_file
 from bighand_capture.calibration.intrinsics import PRESETS, Intrinsics, IntrinsicsError, load_intrinsics
 from bighand_capture.calibration.pnp import MIN_POINTS_ABSOLUTE, CalibrationError, solve_pnp
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
 
 if TYPE_CHECKING:
     from bighand_capture.calibration.from_recording import RecordingCollection
@@ -102,8 +102,9 @@ def register(subparsers: Any) -> None:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Run the calibration and write the file."""
     _check_usage(args)
-    if args.output.exists() and not args.force:
-        raise CliError(f"{args.output}: exists (pass --force to overwrite)")
+    refuse_overwrite(args.output, args.force)
+    if args.save_correspondences is not None:
+        refuse_overwrite(args.save_correspondences, args.force)
     try:
         intr = load_intrinsics(args.intrinsics)
     except IntrinsicsError as exc:

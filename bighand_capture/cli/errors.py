@@ -1,5 +1,9 @@
 """Errors a command raises to end with a message and the contract's exit code."""
 
+from __future__ import annotations
+
+from pathlib import Path
+
 
 class CliError(Exception):
     """The command failed (exit code 1); the message says what went wrong and what to do."""
@@ -11,3 +15,16 @@ class UsageError(CliError):
     """The command was called wrongly (exit code 2)."""
 
     exit_code = 2
+
+
+def refuse_overwrite(path: Path, force: bool) -> None:
+    """The one rule of every command that writes a named output file: an existing one needs --force.
+
+    ``hand make``, ``calibrate``, ``replay`` and ``recover`` all refuse with this message and exit 1
+    (the command line is well formed; it would destroy an earlier result). A directory where a file
+    is wanted is bad usage (exit 2).
+    """
+    if path.is_dir():
+        raise UsageError(f"{path} is a directory: name the output file")
+    if path.exists() and not force:
+        raise CliError(f"{path} exists (pass --force to overwrite it)")

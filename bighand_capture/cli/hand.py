@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
 from bighand_capture.hand.ik import HandIK, describe_flags
 from bighand_capture.hand.kinematics import forward_kinematics
 from bighand_capture.hand.names import FINGERS, JOINT_NAMES, N_DOF
@@ -112,8 +112,7 @@ def cmd_make(args: argparse.Namespace) -> int:
 
 
 def _write(path: Path, text: str, force: bool) -> None:
-    if path.exists() and not force:
-        raise CliError(f"{path}: exists (pass --force to overwrite)")
+    refuse_overwrite(path, force)
     try:
         path.write_text(text, encoding="utf-8")
     except OSError as exc:

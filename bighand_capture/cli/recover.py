@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
 
 DESCRIPTION = """\
 Rebuild a valid, indexed MCAP file from one that was cut short (power loss, kill -9, disk full):
@@ -36,6 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="lz4",
         help="chunk compression of OUT",
     )
+    p.add_argument("--force", action="store_true", help="overwrite an existing OUT.mcap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -48,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"input {args.input} does not exist")
     if args.output.resolve() == args.input.resolve():
         raise UsageError("the output must be a new file, not the input")
+    refuse_overwrite(args.output, args.force)
     try:
         report = recover_file(args.input, args.output, compression=args.compression)
     except RecordingError as exc:

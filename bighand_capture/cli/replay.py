@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
 from bighand_capture.service.config import SYNC_MODES, ConfigError
 
 DESCRIPTION = """\
@@ -28,8 +28,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     src = Path(args.session)
     if not src.is_file():
         raise CliError(f"{src} does not exist")
+    out = Path(args.out)
+    if out.resolve() == src.resolve():
+        raise UsageError(f"--out {out} is the input file: write the re-annotation to a new file")
+    refuse_overwrite(out, args.force)
     try:
-        res = replay_recording(src, Path(args.out), hand=Path(args.hand) if args.hand else None,
+        res = replay_recording(src, out, hand=Path(args.hand) if args.hand else None,
                                calibration=Path(args.calibration) if args.calibration else None,
                                sync_mode=args.sync_mode, config=Path(args.config) if args.config else None)
     except (ReplayError, ConfigError, RecordingError, ValueError, OSError) as exc:
@@ -53,7 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                                      "  bighand-capture replay fixtures/demo/session.mcap --out /tmp/demo-annotated.mcap "
                                      "--config fixtures/demo/config.toml")
     p.add_argument("session", metavar="SESSION.mcap", help="the recording (first file of a rotated set)")
-    p.add_argument("--out", required=True, metavar="OUT.mcap", help="the re-annotated recording to write")
+    p.add_argument("-o", "--out", required=True, metavar="OUT.mcap", help="the re-annotated recording to write")
+    p.add_argument("--force", action="store_true", help="overwrite an existing OUT.mcap")
     p.add_argument("--hand", metavar="FILE", help="hand-shape file to use instead of the recorded one")
     p.add_argument("--calibration", metavar="FILE", help="calibration file to use instead of the recorded one")
     p.add_argument("--sync-mode", choices=SYNC_MODES, help="synchroniser mode instead of the recorded one")
