@@ -22,7 +22,7 @@ from bighand_capture.calibration.correspondences import (
 from bighand_capture.calibration.file import Calibration, Provenance, sha256_file
 from bighand_capture.calibration.intrinsics import PRESETS, Intrinsics, IntrinsicsError, load_intrinsics
 from bighand_capture.calibration.pnp import MIN_POINTS_ABSOLUTE, CalibrationError, solve_pnp
-from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, require_file
 
 if TYPE_CHECKING:
     from bighand_capture.calibration.from_recording import RecordingCollection
@@ -114,6 +114,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         collected = _collect(args, intr)
         corr = collected.correspondences
     else:
+        require_file(args.correspondences, "--correspondences")
         try:
             corr = read_correspondences(args.correspondences)
         except CorrespondenceError as exc:
@@ -172,8 +173,7 @@ def _collect(args: argparse.Namespace, intr: Intrinsics) -> RecordingCollection:
     from bighand_capture.calibration.from_recording import RecordingCollectionError, collect_from_recording
     from bighand_capture.recording.reader import RecordingError
 
-    if not args.from_recording.is_file():
-        raise CliError(f"{args.from_recording}: recording not found")
+    require_file(args.from_recording, "--from-recording")
     collector = CorrespondenceCollector(reject_border_blobs=True)
     try:
         with _Progress(enabled=not args.no_progress) as progress:

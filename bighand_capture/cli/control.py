@@ -46,6 +46,8 @@ def _call(args: argparse.Namespace, cmd: str, **kw: Any) -> dict[str, Any]:
         return client.call(cmd, **kw)
     except ControlClientError as exc:
         code = f" ({exc.code})" if exc.code else ""
+        if exc.code == "bad_request":  # the service refused the arguments (a subject name, a mark): bad usage
+            raise UsageError(f"{exc}{code}") from None
         raise CliError(f"{exc}{code}") from None
     finally:
         client.close()

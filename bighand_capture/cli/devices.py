@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import asdict, is_dataclass
 from typing import Any
 
-from bighand_capture.cli.errors import CliError
+from bighand_capture.cli.errors import UsageError
 
 DESCRIPTION = """\
 List the hardware this machine can capture from, and probe each trakSTAR unit: its USB ids, bus/port
@@ -168,7 +168,7 @@ def _probe_lines(probe: dict[str, Any] | None) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     """Entry of `bighand-capture devices`."""
     if args.baud <= 0:
-        raise CliError(f"--baud must be positive, got {args.baud}")
+        raise UsageError(f"--baud must be positive, got {args.baud}")
     backend = _usb_backend_factory() if _usb_backend_factory is not None else None
     result: dict[str, Any] = {
         "trakstar_usb": probe_usb(backend, probe=not args.no_probe, timeout_s=args.timeout),

@@ -28,3 +28,17 @@ def refuse_overwrite(path: Path, force: bool) -> None:
         raise UsageError(f"{path} is a directory: name the output file")
     if path.exists() and not force:
         raise CliError(f"{path} exists (pass --force to overwrite it)")
+
+
+def require_file(path: Path, what: str = "") -> Path:
+    """An input file named on the command line: bad usage (exit 2) when it names nothing or a directory.
+
+    One rule for every command (``inspect``, ``export``, ``replay``, ``recover``, ``calibrate``,
+    ``hand``, ``trakstar decode``): the argument is wrong, not the file's content.
+    """
+    label = f"{what} {path}" if what else str(path)
+    if path.is_dir():
+        raise UsageError(f"{label} is a directory, not a file")
+    if not path.exists():
+        raise UsageError(f"{label} does not exist")
+    return path

@@ -7,7 +7,7 @@ import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, require_file
 
 DESCRIPTION = """\
 Export annotated frames in the BigHand2.2M layout, one folder per input file,
@@ -87,8 +87,9 @@ def run(args: argparse.Namespace) -> int:
     from bighand_capture.recording.export import ExportError, export_file, export_folder
 
     for f in args.files:
-        if not f.is_file():
-            raise UsageError(f"{f} does not exist")
+        require_file(f)
+    if args.output.exists() and not args.output.is_dir():
+        raise UsageError(f"-o {args.output} is a file: name a directory (it is created if missing)")
     if args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
     folders: dict[Path, Path] = {}

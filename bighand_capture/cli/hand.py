@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, require_file
 from bighand_capture.hand.ik import HandIK, describe_flags
 from bighand_capture.hand.kinematics import forward_kinematics
 from bighand_capture.hand.names import FINGERS, JOINT_NAMES, N_DOF
@@ -88,10 +88,9 @@ def cmd_make(args: argparse.Namespace) -> int:
         return 0
     if args.measurements is None or args.output is None:
         raise UsageError("hand make needs --measurements FILE and -o FILE (or --template)")
+    require_file(args.measurements, "--measurements")
     try:
         doc = tomllib.loads(args.measurements.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CliError(f"{args.measurements}: not found") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise CliError(f"{args.measurements}: cannot read: {exc}") from None
     if args.subject:
@@ -142,6 +141,7 @@ def self_test(shape: HandShape) -> dict[str, Any]:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """`hand check FILE`."""
+    require_file(Path(args.file))
     try:
         shape = HandShape.load(args.file)
     except HandShapeError as exc:

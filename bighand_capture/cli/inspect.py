@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, require_file
 
 DESCRIPTION = """\
 Summarise recordings: duration, channels and message counts, depth frames paired and rejected (by
@@ -38,8 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from bighand_capture.recording.reader import RecordingError
 
     for f in args.files:
-        if not f.is_file():
-            raise UsageError(f"{f} does not exist")
+        require_file(f)
     try:
         report = inspect_recording(list(args.files))
     except RecordingError as exc:

@@ -1,8 +1,10 @@
 """The ``bighand-capture`` command: one argparse parser, one module per subcommand.
 
 Each module in ``COMMAND_MODULES`` exposes ``register(subparsers)``, which adds its parser and sets
-``func`` (called with the parsed namespace, returning an exit code). Exit codes follow DESIGN.md 8:
-0 ok, 1 failure, 2 bad usage.
+``func`` (called with the parsed namespace, returning an exit code). Exit codes, the same for every
+command: 0 ok; 1 failure (the command ran and something refused or failed: a file's content, an
+existing output without --force, the service, a device, a closed output pipe); 2 bad usage (a wrong
+option or value, an input path that names no file, a name the service does not allow).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -72,12 +75,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a reader that went away is handled below
+        return code
     except CliError as exc:
         print(f"bighand-capture {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"bighand-capture {args.command}: interrupted", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        # `inspect FILE | head`: the reader has what it wanted. As the Python docs advise, point stdout
+        # at /dev/null so the interpreter's flush at exit does not fail again, and end quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 1
+    except OSError as exc:  # a file or device the command could not use: a message, not a traceback
+        where = f" ({exc.filename})" if exc.filename and str(exc.filename) not in str(exc) else ""
+        print(f"bighand-capture {args.command}: error: {exc}{where}", file=sys.stderr)
         return 1
 
 

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, require_file
 
 DESCRIPTION = """\
 Rebuild a valid, indexed MCAP file from one that was cut short (power loss, kill -9, disk full):
@@ -45,8 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from bighand_capture.recording.reader import RecordingError
     from bighand_capture.recording.recover import recover_file
 
-    if not args.input.is_file():
-        raise UsageError(f"input {args.input} does not exist")
+    require_file(args.input, "input")
     if args.output.resolve() == args.input.resolve():
         raise UsageError("the output must be a new file, not the input")
     refuse_overwrite(args.output, args.force)

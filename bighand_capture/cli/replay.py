@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, require_file
 from bighand_capture.service.config import SYNC_MODES, ConfigError
 
 DESCRIPTION = """\
@@ -25,9 +25,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from bighand_capture.recording.reader import RecordingError
     from bighand_capture.service.replay import ReplayError, replay_recording
 
-    src = Path(args.session)
-    if not src.is_file():
-        raise CliError(f"{src} does not exist")
+    src = require_file(Path(args.session))
     out = Path(args.out)
     if out.resolve() == src.resolve():
         raise UsageError(f"--out {out} is the input file: write the re-annotation to a new file")

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO, TextIO
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, require_file
 from drivers.trakstar.decoder import RecordDecoder
 from drivers.trakstar.types import RecordFormat, SensorFlags, TrackerRecord
 
@@ -197,6 +197,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
     ports = _parse_ports(args.ports) if args.ports else None
     if ports is not None and not args.group_mode and len(ports) != 1:
         raise UsageError("without --group-mode a stream carries one port: give one --ports value")
+    if args.file != "-":
+        require_file(Path(args.file))
     try:
         src: BinaryIO = sys.stdin.buffer if args.file == "-" else Path(args.file).open("rb")
     except OSError as exc:

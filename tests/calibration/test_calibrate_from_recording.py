@@ -226,8 +226,8 @@ def test_usage_errors(recordings: dict[str, Path], tmp_path: Path, capsys) -> No
     base = ["calibrate", "--intrinsics", str(recordings["intrinsics"]), "-o", str(tmp_path / "c.toml")]
     assert main([*base, "--from-recording", str(recordings["good"])]) == 2
     assert "needs --sensor" in capsys.readouterr().err
-    assert main([*base, "--from-recording", str(tmp_path / "missing.mcap"), "--sensor", "S2"]) == 1
-    assert "not found" in capsys.readouterr().err
+    assert main([*base, "--from-recording", str(tmp_path / "missing.mcap"), "--sensor", "S2"]) == 2  # a missing input: bad usage, as every command
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_resolve_sensor() -> None:

@@ -50,6 +50,8 @@ def test_status_record_mark_commands(make_config, capsys: pytest.CaptureFixture)
     built.service.start()
     try:
         c = ["--config", str(cfg_path)]
+        assert main(["record", "start", *c, "--subject", "../s02"]) == 2  # a name the service refuses: bad usage
+        assert "subject: '../s02' is not allowed" in capsys.readouterr().err
         assert main(["record", "start", *c, "--subject", "s02", "--session", "cli", "--mode", "random"]) == 0
         assert "recording s02/cli (random)" in capsys.readouterr().out
         assert main(["mark", *c, "sensor", "slipped"]) == 0

@@ -47,8 +47,8 @@ def test_decode_wrong_format_fails_clearly(capsys: pytest.CaptureFixture[str], t
     junk.write_bytes(bytes(range(0x80)) * 4)
     assert main(["trakstar", "decode", str(junk), "--format", "position-angles"]) == 1
     assert "no record decoded" in capsys.readouterr().err
-    assert main(["trakstar", "decode", str(tmp_path / "nope.bin"), "--format", "position-angles"]) == 1
-    assert "cannot read" in capsys.readouterr().err
+    assert main(["trakstar", "decode", str(tmp_path / "nope.bin"), "--format", "position-angles"]) == 2  # a missing input: bad usage
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_decode_bad_usage(capsys: pytest.CaptureFixture[str]) -> None:
