@@ -98,8 +98,8 @@ def cmd_make(args: argparse.Namespace) -> int:
     try:
         m = HandMeasurements.from_dict(doc, source=args.measurements)
         shape = shape_from_measurements(m, source=f"manual measurements ({args.measurements.name})")
-    except HandShapeError as exc:
-        raise CliError(str(exc)) from None
+    except HandShapeError as exc:  # the shape's plausibility checks know the field, not the file: name it
+        raise CliError(str(exc) if exc.source is not None else f"{args.measurements}: {exc}") from None
     text = shape.to_toml()
     if str(args.output) == "-":
         sys.stdout.write(text)

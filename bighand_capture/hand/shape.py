@@ -69,8 +69,16 @@ class HandShapeError(ValueError):
     def __init__(self, field_name: str, message: str, source: str | Path | None = None) -> None:
         self.field = field_name
         self.source = source
+        self.detail = message
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{field_name}: {message}")
+
+
+def _naming_source(exc: HandShapeError, source: str | Path | None) -> HandShapeError:
+    """``exc`` naming the file it came from (the validators deep down know only the field)."""
+    if source is None or exc.source is not None:
+        return exc
+    return HandShapeError(exc.field, exc.detail, source)
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,9 +198,7 @@ class HandShape:
         try:
             return _from_dict(doc)
         except HandShapeError as exc:
-            if source is None or exc.source is not None:
-                raise
-            raise HandShapeError(exc.field, str(exc).split(": ", 1)[1], source) from None
+            raise _naming_source(exc, source) from None
 
     @classmethod
     def load(cls, path: str | Path) -> HandShape:
@@ -460,8 +466,20 @@ class HandMeasurements:
 
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], source: str | Path | None = None) -> HandMeasurements:
-        """Parse a measurements TOML document (layout of ``measurements_template()``)."""
+        """Parse a measurements TOML document (layout of ``measurements_template()``).
 
+        A key the layout does not have (a typo such as ``palm_widht_mm``, which would otherwise leave
+        the default or a "required" error about the right name) is refused by name, as the service
+        config does; every error names ``source``.
+        """
+        try:
+            _refuse_unknown_keys(doc)
+            return cls._parse(doc, source)
+        except HandShapeError as exc:
+            raise _naming_source(exc, source) from None
+
+    @classmethod
+    def _parse(cls, doc: Mapping[str, Any], source: str | Path | None) -> HandMeasurements:
         def per_finger(key: str, length: int | None = None) -> tuple[Any, ...]:
             table = doc.get(key)
             if not isinstance(table, Mapping):
@@ -511,6 +529,26 @@ class HandMeasurements:
             nail_sensor_axis_along_finger=along,  # type: ignore[arg-type]
             nail_sensor_axis_into_finger=into,  # type: ignore[arg-type]
         )
+
+
+_MEASUREMENT_TABLES = ("bone_lengths_mm", "finger_thickness_mm", "sensor_to_tip_mm", "wrist_to_mcp_mm")
+_MEASUREMENT_KEYS = frozenset((
+    "subject", "handedness", "palm_width_mm", "palm_thickness_mm", "sensor_from_wrist_mm", "thumb_angle_deg",
+    "thumb_palmar_offset_mm", "nail_sensor_axis_along_finger", "nail_sensor_axis_into_finger", *_MEASUREMENT_TABLES,
+))
+
+
+def _refuse_unknown_keys(doc: Mapping[str, Any]) -> None:
+    """The first key of a measurements document (top level or a per-finger table) that is not in its layout."""
+    hint = "unknown key (check the spelling; `bighand-capture hand make --template` writes every key)"
+    unknown = sorted(set(doc) - _MEASUREMENT_KEYS)
+    if unknown:
+        raise HandShapeError(unknown[0], hint)
+    for table in _MEASUREMENT_TABLES:
+        value = doc.get(table)
+        extra = sorted(set(value) - set(FINGERS)) if isinstance(value, Mapping) else []
+        if extra:
+            raise HandShapeError(f"{table}.{extra[0]}", f"unknown finger (expected {', '.join(FINGERS)})")
 
 
 #: Lateral MCP positions across the palm as fractions of the index-little width, measured from the

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from bighand_capture.cli.main import main
 from bighand_capture.hand.shape import HandShape
 
@@ -38,3 +40,35 @@ def test_check_fixture_and_errors(tmp_path: Path, capsys) -> None:
     meas.write_text('subject = "x"\nhandedness = "right"\n')
     assert main(["hand", "make", "--measurements", str(meas), "-o", str(tmp_path / "o.toml")]) == 1
     assert "bone_lengths_mm" in capsys.readouterr().err
+
+
+def _measurements(tmp_path: Path, replace: tuple[str, str]) -> Path:
+    from bighand_capture.hand.shape import measurements_template
+
+    text = measurements_template()
+    assert replace[0] in text
+    meas = tmp_path / "m.toml"
+    meas.write_text(text.replace(*replace, 1))
+    return meas
+
+
+@pytest.mark.parametrize(("replace", "named"), [
+    (("palm_width_mm = 58.0", "palm_widht_mm = 58.0"), "palm_widht_mm: unknown key"),  # a typo
+    (("little = [35.0", "pinky = [35.0"), "bone_lengths_mm.pinky: unknown finger"),
+])
+def test_make_names_an_unknown_key_and_the_file(tmp_path: Path, capsys, replace: tuple[str, str],
+                                                named: str) -> None:
+    meas = _measurements(tmp_path, replace)
+    assert main(["hand", "make", "--measurements", str(meas), "-o", str(tmp_path / "h.toml")]) == 1
+    assert f"{meas}: {named}" in capsys.readouterr().err
+    assert not (tmp_path / "h.toml").exists()
+
+
+def test_make_errors_name_the_file(tmp_path: Path, capsys) -> None:
+    """Errors found deep in the checks (a value's type, a shape's plausibility) name the file too."""
+    meas = _measurements(tmp_path, ("palm_width_mm = 58.0", 'palm_width_mm = "58"'))
+    assert main(["hand", "make", "--measurements", str(meas), "-o", str(tmp_path / "h.toml")]) == 1
+    assert f"{meas}: palm_width_mm: expected a number, got '58'" in capsys.readouterr().err
+    meas = _measurements(tmp_path, ("index = [43.0", "index = [430.0"))  # checked on the made shape
+    assert main(["hand", "make", "--measurements", str(meas), "-o", str(tmp_path / "h.toml")]) == 1
+    assert f"{meas}: fingers.index.bone_lengths_mm[0]: 430 mm is not plausible" in capsys.readouterr().err
