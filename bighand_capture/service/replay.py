@@ -202,6 +202,51 @@ def _recording_config(reader: RecordingReader, config_path: Path | None) -> Conf
     return parse_config(tomllib.loads(att.decode()), source=src, base_dir=src.parent)
 
 
+def _config_toml(reader: RecordingReader, config_path: Path | None, sync_mode: str | None,
+                 recorded_mode: str) -> bytes:
+    """The configuration the replay ran with, for the output's config.toml attachment.
+
+    The input's own attachment (or the ``--config`` file) verbatim; with a ``--sync-mode`` override the
+    document is rewritten with that mode (comments are lost), so replaying the output again runs the
+    same settings it was annotated with.
+    """
+    data = config_path.read_bytes() if config_path is not None else reader.attachments["config.toml"]
+    if sync_mode is None or sync_mode == recorded_mode:
+        return data
+    import tomli_w
+
+    doc = tomllib.loads(data.decode())
+    doc.setdefault("sync", {})["mode"] = sync_mode
+    return tomli_w.dumps(doc).encode()
+
+
+def _output_session(reader: RecordingReader, inp: Path, cfg: Config, *, config_path: Path | None,
+                    sync_mode: str, hand: Path | None, calibration: Path | None, shape: HandShape,
+                    calib: Calibration) -> SessionInfo:
+    """The session metadata and attachments of the output: as complete as a recorded file's.
+
+    Subject, session, mode, realtime offset and ``device.*`` come from the input; ``config.*`` is the
+    configuration replay ran with (flattened as the recorder does) plus ``replay.*`` (what was re-run,
+    from what); the attachments are the config, hand model and calibration it ran with, and every other
+    attachment of the input. So the output replays again, to the same annotations.
+    """
+    from bighand_capture.service.recorder import flatten
+
+    info = SessionInfo.from_metadata(reader.metadata.get("session", {}))
+    config = flatten(cfg.to_dict())
+    config["sync.mode"] = sync_mode
+    if config_path is None and "source" in info.config:  # the attachment is that file: name it, not the input
+        config["source"] = info.config["source"]
+    config.update({"replay.source": str(inp), "replay.sync_mode": sync_mode,
+                   "replay.hand": str(hand or "attachment"), "replay.calibration": str(calibration or "attachment")})
+    ran_with = {"config.toml": _config_toml(reader, config_path, sync_mode, cfg.sync.mode),
+                "hand.toml": shape.to_toml().encode(), "calibration.toml": calib.to_toml().encode()}
+    others = [(name, "application/octet-stream", data) for name, data in reader.attachments.items()
+              if name not in ran_with]
+    return replace(info, software_version=__version__, config=config,
+                   attachments=[(name, "application/toml", data) for name, data in ran_with.items()] + others)
+
+
 def _attachment_or_file(reader: RecordingReader, name: str, override: Path | None, loader: Any, parser: Any,
                         fallback: Path | None) -> Any:
     if override is not None:
@@ -241,16 +286,10 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
     fmt = RecordFormat[cfg.tracker.record_format]
     n_units = len(cfg.tracker.units)
     decoders = {u: RecordDecoder(fmt, unit=u, group_mode=True, ports=unit_ports(cfg, u)) for u in range(n_units)}
-    meta = reader.metadata.get("session", {})
-    offset = int(meta.get("realtime_offset_ns", "0") or 0)
     writer = _PassthroughWriter(
         WriterConfig(path=out, chunk_compression=compression, min_free_bytes=0, queue_max_items=1 << 20),
-        SessionInfo(realtime_offset_ns=offset, subject=meta.get("subject", ""), session=meta.get("session", ""),
-                    mode=meta.get("mode", ""), software_version=__version__,
-                    config={"replay.source": str(inp), "replay.sync_mode": settings.sync_mode,
-                            "replay.hand": str(hand or "attachment"), "replay.calibration": str(calibration or "attachment")},
-                    attachments=[("hand.toml", "application/toml", shape.to_toml().encode()),
-                                 ("calibration.toml", "application/toml", calib.to_toml().encode())]),
+        _output_session(reader, inp, cfg, config_path=config, sync_mode=settings.sync_mode, hand=hand,
+                        calibration=calibration, shape=shape, calib=calib),
     )
     merger = ArrivalMerger(n_units + 1)
     frames = annotated = reads = prerolls = 0

@@ -85,6 +85,26 @@ def test_record_mark_stop_inspect_and_replay(service_built, tmp_path: Path) -> N
     res = replay_recording(path, out)
     assert res.frames == frames
     assert annotations(out) == annotations(path)
+    # the replayed file is as complete as the recorded one: it replays again, to the same annotations
+    rec, rep = RecordingReader(path), RecordingReader(out)
+    rec.load_head()
+    rep.load_head()
+    assert rep.attachments["config.toml"] == rec.attachments["config.toml"]
+    assert set(rec.attachments) <= set(rep.attachments)
+    recorded, replayed = rec.metadata["session"], rep.metadata["session"]
+    own = ("config.replay.", "first_file")  # what replay adds, and the name of the file itself
+    assert {k: v for k, v in replayed.items() if not k.startswith(own)} == {
+        k: v for k, v in recorded.items() if not k.startswith(own)}
+    assert replayed["config.replay.source"] == str(path)
+    again = tmp_path / "replayed-again.mcap"
+    assert replay_recording(out, again).frames == frames  # no --config needed
+    assert annotations(again) == annotations(path)
+    # an override is what the output ran with: replaying it again keeps it
+    interp = tmp_path / "interpolated.mcap"
+    replay_recording(path, interp, sync_mode="interpolate")
+    assert annotations(interp) != annotations(path)
+    replay_recording(interp, tmp_path / "interpolated-again.mcap")
+    assert annotations(tmp_path / "interpolated-again.mcap") == annotations(interp)
 
 
 def test_control_errors_leave_the_service_running(service_built) -> None:
