@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import textwrap
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
+from typing import Any
 
 from bighand_capture.cli.errors import CliError, UsageError, require_file
 
 DESCRIPTION = """\
 Export annotated frames in the BigHand2.2M layout, one folder per input file,
 DIR/<subject>/<session>/<file stem>/ (subject and session from the file's metadata):
-image_D%08d.png (16-bit depth in mm), annotation.txt (image name then 63 floats: 21 joints x, y, z in
-camera mm), intrinsics.txt (fx fy cx cy width height). Frames whose joints are not all valid are left
+image_D%08d.png (16-bit depth in mm: cv2.imread(path, cv2.IMREAD_UNCHANGED)), annotation.txt (image
+name then 63 floats: 21 joints x, y, z in camera mm), intrinsics.txt (fx fy cx cy width height),
+frames.tsv (image -> depth sequence, capture time ns and UTC). Frames whose joints are not all valid are left
 out unless --include-invalid. Resumable: a folder finished from the same file (same SHA-256, recorded in
 its .complete) is skipped, so re-run after an interruption; a folder finished from a different file is
 refused. Files are exported in parallel (--jobs).
@@ -81,6 +84,27 @@ def _pngs_in(folder: Path) -> int:
         return 0
 
 
+def _wrapped(text: str, indent: str = "    ") -> list[str]:
+    """A long message (an integrity report) as lines of at most 80 columns, broken between words."""
+    return textwrap.wrap(text, 80, initial_indent=indent, subsequent_indent=indent + "  ",
+                         break_long_words=False, break_on_hyphens=False)
+
+
+def result_lines(r: Any) -> list[str]:
+    """What one file's export gave, one phrase per line (``r``: an ``ExportResult``)."""
+    out = [f"{r.source} -> {r.folder}"]
+    if r.skipped_existing:
+        return [*out, "  already complete (same file), skipped"]
+    out.append(f"  {r.frames} frames exported")
+    if r.timing_unlocked:
+        out.append(f"  {r.timing_unlocked} of them annotated while a clock model was still warming up")
+    out.append(f"  left out: {r.skipped_invalid} with invalid joints, {r.rejected} rejected by sync,")
+    out.append(f"            {r.without_joints} without joints, {r.without_annotation} without annotation")
+    for problem in r.problems:
+        out += _wrapped(f"warning: {problem}")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
@@ -107,8 +131,8 @@ def run(args: argparse.Namespace) -> int:
             "name): "
             + "; ".join(f"{', '.join(map(str, fs))} -> {d}" for d, fs in clashes)
         )
-    args.output.mkdir(parents=True, exist_ok=True)
-    failures = []
+    failures: list[str] = []
+    summary: list[str] = []  # printed after the bars: the bars first, then what each file gave
     with Progress() as progress, ProcessPoolExecutor(max_workers=args.jobs) as pool:
         # one bar per file, in frames: the workers write PNGs, this process counts them (no IPC)
         tasks = {
@@ -127,27 +151,14 @@ def run(args: argparse.Namespace) -> int:
             for fut in done:
                 src = futures[fut]
                 try:
-                    r = fut.result()
+                    summary += result_lines(fut.result())
                 except Exception as exc:  # noqa: BLE001 - report every file, fail at the end
                     failures.append(f"{src}: {exc}")
-                    progress.console.print(f"[red]{src}: failed: {exc}")
-                else:
-                    state = (
-                        "already complete, skipped"
-                        if r.skipped_existing
-                        else (
-                            f"{r.frames} frames; left out: {r.skipped_invalid} with invalid joints, "
-                            f"{r.rejected} rejected by sync, {r.without_joints} without joints, "
-                            f"{r.without_annotation} without annotation"
-                            + (f"; {r.timing_unlocked} exported while a clock model was still warming up"
-                               if r.timing_unlocked else "")
-                        )
-                    )
-                    progress.console.print(f"{src} -> {r.folder}: {state}")
-                    for p in r.problems:
-                        progress.console.print(f"[yellow]  {p}")
+                    summary += [f"{src}: failed", *_wrapped(str(exc))]
                 total = progress.tasks[tasks[src]].total or 1
                 progress.update(tasks[src], total=total, completed=total)
+    # plain print, not the rich console: short lines, each phrase whole, at any terminal width
+    print("\n".join(summary))
     if failures:
         raise CliError("export failed for: " + "; ".join(failures))
     return 0

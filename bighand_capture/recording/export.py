@@ -6,14 +6,20 @@ session metadata, so sessions of the same name from different subjects never mee
   - ``annotation.txt``: one line per image: the image name then 63 floats, the 21 joints' x y z in
     camera coordinates, mm, in the BigHand2.2M joint order,
   - ``intrinsics.txt``: ``fx fy cx cy width height`` (pixels) from /camera/calibration,
+  - ``frames.tsv``: which recorded frame each image is: image name, depth sequence, capture time
+    (CLOCK_MONOTONIC ns, as in the recording) and the same as UTC,
   - ``.complete``: written last, JSON: the source file(s) with their SHA-256 and the counts. A folder
     with it is skipped on a re-run when its source has the same content (resumable), and refused when
     it was completed from a different file (never silently taken for this one's export).
 Images are written to a temporary name and renamed, so an interrupted export never leaves a torn PNG.
+The folder is made once the file has been read (at its first image, or before its text files): a
+file that cannot be read leaves no folder behind; one with nothing to export gets a folder whose
+``.complete`` says why.
 """
 
 from __future__ import annotations
 
+import datetime
 import hashlib
 import json
 import os
@@ -31,6 +37,8 @@ from bighand_capture.service.sessions import SessionError, validate_name
 COMPLETE_MARKER = ".complete"
 ANNOTATION_FILE = "annotation.txt"
 INTRINSICS_FILE = "intrinsics.txt"
+FRAMES_FILE = "frames.tsv"
+FRAMES_HEADER = "image\tdepth_sequence\tcapture_ns\tcapture_utc\n"
 COMPLETE_FORMAT = 1  # version of the .complete JSON (docs/FORMAT.md, export layout)
 
 
@@ -139,10 +147,11 @@ def export_file(
             f"{done['source']['sha256'][:12]}...), not from {src} (sha256 {digest[:12]}...): a "
             f"different recording of the same subject and session; export it to another directory"
         )
-    folder.mkdir(parents=True, exist_ok=True)
+    offset_ns = RecordingReader([src], rotated=False).read_session().realtime_offset_ns
     nxt = _next_in_set(src)
     reader = RecordingReader([src, nxt] if nxt.is_file() else [src], rotated=False)
     lines: list[str] = []
+    frame_lines: list[str] = []
     skipped = rejected = without_joints = yielded = timing_unlocked = 0
     n = 0
     for fr in reader.iter_annotated_frames(include_rejected=True):
@@ -168,6 +177,8 @@ def export_file(
             timing_unlocked += 1
         name = f"image_D{n:08d}.png"
         target = folder / name
+        if n == 1:  # made with the first image: a file that fails to read leaves no empty folder behind
+            folder.mkdir(parents=True, exist_ok=True)
         if not target.exists():
             tmp = folder / f".{name}.tmp.png"
             if not cv2.imwrite(str(tmp), fr.depth_mm):
@@ -175,6 +186,8 @@ def export_file(
             os.replace(tmp, target)
         joints = np.asarray(ann.joints_camera_mm, np.float64).reshape(-1)
         lines.append(name + "\t" + "\t".join(f"{v:.4f}" for v in joints))
+        capture_ns = int(fr.meta.capture_ns)
+        frame_lines.append(f"{name}\t{fr.meta.sequence}\t{capture_ns}\t{_utc(capture_ns + offset_ns)}\n")
     without_annotation = max(reader.depth_frames_per_file[src] - yielded, 0)
     intr = None
     for _topic, _t, msg, _p in RecordingReader([src], rotated=False).iter_messages(
@@ -182,14 +195,16 @@ def export_file(
     ):
         intr = msg
         break
+    problems = [i.describe() for i in reader.integrity if i.path == src and not i.ok]
+    folder.mkdir(parents=True, exist_ok=True)
     _atomic_write(folder / ANNOTATION_FILE, "".join(line + "\n" for line in lines))
+    _atomic_write(folder / FRAMES_FILE, FRAMES_HEADER + "".join(frame_lines))
     if intr is not None:
         k = list(intr.K)
         _atomic_write(
             folder / INTRINSICS_FILE,
             f"{k[0]} {k[4]} {k[2]} {k[5]} {intr.width} {intr.height}\n",
         )
-    problems = [i.describe() for i in reader.integrity if i.path == src and not i.ok]
     if intr is None:
         problems.append(
             f"{src} has no /camera/calibration message: {INTRINSICS_FILE} not written"
@@ -227,6 +242,13 @@ def export_file(
         without_annotation,
         timing_unlocked,
     )
+
+
+def _utc(realtime_ns: int) -> str:
+    """CLOCK_REALTIME ns as ISO 8601 UTC with microseconds (e.g. 2026-12-18T17:33:13.123456Z)."""
+    sec, ns = divmod(realtime_ns, 1_000_000_000)  # whole seconds: no float rounding of the microseconds
+    t = datetime.datetime.fromtimestamp(sec, datetime.timezone.utc).replace(microsecond=ns // 1000)
+    return t.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
 def _atomic_write(path: Path, text: str) -> None:

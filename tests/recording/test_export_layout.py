@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import json
 import sys
 from pathlib import Path
@@ -17,7 +18,7 @@ from bighand_capture.recording.export import (
 )
 
 sys.path.insert(0, str(Path(__file__).parent))
-from helpers import write_session
+from helpers import OFFSET_NS, write_session
 
 
 def _two_subjects_same_session(tmp_path: Path) -> tuple[Path, Path]:
@@ -111,3 +112,51 @@ def test_cli_refuses_folder_from_another_source_with_exit_1(
     captured = capsys.readouterr()
     assert "already complete" not in captured.out
     assert "was completed from" in captured.out + captured.err
+
+
+def test_frames_file_maps_each_image_to_its_recorded_frame(tmp_path: Path) -> None:
+    src = tmp_path / "t.mcap"
+    _, put = write_session(src, n_frames=15)
+    r = export_file(src, tmp_path / "ds")
+    rows = (r.folder / "frames.tsv").read_text().splitlines()
+    assert rows[0] == "image\tdepth_sequence\tcapture_ns\tcapture_utc"
+    wanted = [a for a in put["annotations"] if a.annotated and a.joint_valid.all()]
+    frames = {f.sequence: f for f in put["frames"]}
+    assert len(rows) - 1 == r.frames == len(wanted)
+    for k, (row, ann) in enumerate(zip(rows[1:], wanted, strict=True), start=1):
+        image, seq, capture_ns, utc = row.split("\t")
+        assert image == f"image_D{k:08d}.png"
+        assert int(seq) == ann.depth_sequence
+        assert int(capture_ns) == frames[ann.depth_sequence].host_ns
+        wall = datetime.datetime.fromisoformat(utc.replace("Z", "+00:00"))
+        sec, ns = divmod(OFFSET_NS + int(capture_ns), 10**9)
+        assert wall == datetime.datetime.fromtimestamp(sec, datetime.timezone.utc).replace(microsecond=ns // 1000)
+
+
+def test_a_file_that_cannot_be_read_leaves_no_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    good = tmp_path / "good.mcap"
+    write_session(good, n_frames=4)
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a recording at all, but long enough to look")
+    out = tmp_path / "ds"
+    with pytest.raises(ExportError, match="junk.mcap"):
+        export_file(junk, out)
+    assert not out.exists()
+    assert cli_main(["export", str(good), str(junk), "-o", str(out), "--jobs", "1"]) == 1
+    assert str(junk) in capsys.readouterr().err
+    assert not out.exists()  # refused before anything was made, not even DIR
+
+
+def test_cli_prints_the_summary_after_the_bars_in_short_lines(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "t.mcap"
+    write_session(src, n_frames=12)
+    assert cli_main(["export", str(src), "-o", str(tmp_path / "ds"), "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.index("100%") < out.index("frames exported")
+    for line in out[out.index("frames exported"):].splitlines():
+        assert len(line) <= 80, line  # each phrase whole: no terminal wraps it mid-phrase
+    assert "left out: 3 with invalid joints, 2 rejected by sync," in out
