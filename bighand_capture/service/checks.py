@@ -132,7 +132,11 @@ def check_devices(config: Config, *, usb_backend: Any = None, v4l2_os_layer: Any
     else:
         try:
             import pyrealsense2  # noqa: F401
-            out.append(CheckResult("camera", True, "librealsense available"))
+            if cam.path and not Path(cam.path).is_file():
+                out.append(CheckResult("camera", False, f"recording {cam.path} not found: fix camera.path"))
+            else:
+                out.append(CheckResult("camera", True, f"librealsense available; playing {cam.path}"
+                                       if cam.path else "librealsense available"))
         except ImportError:
             out.append(CheckResult("camera", False, "camera.backend = \"realsense\" needs pyrealsense2: "
                                                     "pip install 'bighand-capture[realsense]'"))

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -403,8 +403,11 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
     if mode == "real":
         if camera.backend == "v4l2" and not camera.path:
             raise cm.error("path", "required for backend = \"v4l2\" (e.g. /dev/video0)")
-        if camera.backend == "realsense" and not (camera.serial or camera.path):
-            pass  # the first RealSense camera found is used
+        if camera.backend == "realsense" and camera.serial and camera.path:
+            raise cm.error("path", "give path (a librealsense recording to play) or serial (a camera), not both")
+        # neither: the first RealSense camera found is used
+    if camera.backend == "realsense" and camera.path:  # a recording: relative to this file, as every path
+        camera = replace(camera, path=str(cm.path("path", base)))
     cm.finish()
 
     sy = root.table("sync")

@@ -27,6 +27,7 @@ from bighand_capture.service.devices import (
     DeviceDisconnected,
     DeviceError,
     DeviceNotFound,
+    EndOfSession,
     TrackerChunk,
     TrackerSource,
 )
@@ -311,7 +312,9 @@ class HardwareDepthSource(DepthSource):
             else:
                 from drivers.depth.realsense import RealSenseReader
 
-                self._reader = RealSenseReader(cam.serial, width=cam.width, height=cam.height, fps=cam.fps)
+                # path: a .bag/.db3 recording played at its own pace, as a camera would deliver it
+                self._reader = RealSenseReader(cam.path or cam.serial, width=cam.width, height=cam.height,
+                                               fps=cam.fps, real_time=cam.path is not None)
             self._reader.open()
             self._reader.start()
         except (E.NoSuchDeviceError, E.DevicePermissionError, E.RealSenseUnavailableError) as exc:
@@ -326,6 +329,11 @@ class HardwareDepthSource(DepthSource):
             return self._reader.read(timeout_s)
         except E.DeviceUnpluggedError as exc:
             raise DeviceDisconnected(f"camera: {exc}") from exc
+        except E.EndOfStream:  # a played recording is over: the camera ends (state "ended"), not failed
+            n = self._reader.stats.frames
+            log.warning("camera: %s played to its end (%d frames); restart the service to play it again",
+                        self.config.camera.path, n)
+            raise EndOfSession(f"camera: {self.config.camera.path} played to its end ({n} frames)") from None
 
     def close(self) -> None:
         if self._reader is not None:

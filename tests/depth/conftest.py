@@ -14,6 +14,22 @@ PNG_DIR = FIXTURES / "png_sequence"
 D435_BAG = FIXTURES / "single_depth_color_640x480.bag"
 
 
+def _realsense_skip_reason() -> str:
+    """Why the librealsense tests cannot run here ("" when they can): pyrealsense2 or libusb missing."""
+    import drivers.depth.realsense as rsmod
+    from drivers.depth.errors import RealSenseUnavailableError
+
+    try:
+        rsmod.import_pyrealsense2()
+    except RealSenseUnavailableError as exc:
+        return f"pyrealsense2 cannot be imported here: {exc}"
+    return ""
+
+
+SKIP_REALSENSE = _realsense_skip_reason()
+needs_rs = pytest.mark.skipif(bool(SKIP_REALSENSE), reason=SKIP_REALSENSE or "ok")
+
+
 @pytest.fixture
 def fake() -> FakeV4L2:
     return FakeV4L2()

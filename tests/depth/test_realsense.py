@@ -12,14 +12,7 @@ import drivers.depth.realsense as rsmod
 from drivers.depth.errors import EndOfStream, NoSuchDeviceError, RealSenseUnavailableError, UnsupportedFormatError
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
-from .conftest import D435_BAG
-
-try:
-    rsmod.import_pyrealsense2()
-    SKIP = ""
-except RealSenseUnavailableError as exc:
-    SKIP = f"pyrealsense2 cannot be imported here: {exc}"
-needs_rs = pytest.mark.skipif(bool(SKIP), reason=SKIP or "ok")
+from .conftest import D435_BAG, needs_rs
 
 
 def make_frames(domain: TimestampDomain, sequences: list[int], scale: float = 0.000125) -> list[DepthFrame]:
