@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import sys
+import textwrap
 from collections.abc import Callable
 from dataclasses import asdict, is_dataclass
 from typing import Any
@@ -34,6 +35,12 @@ from systemd/ (or run as a user in the plugdev group).
 
 _usb_backend_factory: Callable[[], Any] | None = None
 """Which pyusb backend to list with (None: pyusb's default, libusb-1.0). Tests set the emulator's."""
+
+_depth_discovery_kw: dict[str, Any] = {}
+"""Extra arguments of ``list_depth_devices`` (None: the real /sys and kernel). Tests give a fake sysfs root
+and the fake uvcvideo system-call layer."""
+
+DEPTH_FORMATS = ("Z16 ", "INZI")  # what the V4L2 depth reader takes (drivers.depth.v4l2)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -120,7 +127,7 @@ def list_depth() -> dict[str, object]:
     except ImportError as exc:
         return {"devices": [], "error": f"depth discovery is not available in this build ({exc})"}
     try:
-        devices = discovery.list_depth_devices()
+        devices = discovery.list_depth_devices(**_depth_discovery_kw)
     except Exception as exc:  # a discovery failure must not hide the tracker listing
         return {"devices": [], "error": f"depth discovery failed: {type(exc).__name__}: {exc}"}
     return {"devices": [_jsonable(d) for d in devices], "error": None}
@@ -144,11 +151,59 @@ def _text(result: dict[str, Any]) -> str:
     depth = result["depth"]
     if depth["error"]:
         lines.append(f"  {depth['error']}")
-    elif not depth["devices"]:
-        lines.append("  none found")
+        return "\n".join(lines)
+    backends = {d.get("backend") for d in depth["devices"]}
+    if "v4l2" not in backends:
+        lines += ["  V4L2: no video nodes (/dev/video*): no camera on the uvcvideo driver;",
+                  "        plug it in (USB 3), check `lsmod | grep uvcvideo` and `dmesg | tail`"]
     for d in depth["devices"]:
-        lines.append(f"  {json.dumps(d, sort_keys=True) if not isinstance(d, str) else d}")
+        lines.extend(_v4l2_lines(d) if d.get("backend") == "v4l2" else _realsense_lines(d))
+    if "librealsense" not in backends:
+        lines.append("  librealsense: no devices")
     return "\n".join(lines)
+
+
+def _wrapped(text: str, indent: str = "    ") -> list[str]:
+    """A long message (an error with its advice) as lines of at most 80 columns, broken between words."""
+    return textwrap.wrap(text, 80, initial_indent=indent, subsequent_indent=indent + "  ",
+                         break_long_words=False, break_on_hyphens=False)
+
+
+def _rates(sizes: dict[str, list[float]]) -> str:
+    """{"640x480": [60.0, 30.0]} -> "640x480@60/30"."""
+    return ", ".join(f"{size}@{'/'.join(f'{r:g}' for r in rates) or '?'}" for size, rates in sizes.items())
+
+
+def _v4l2_lines(d: dict[str, Any]) -> list[str]:
+    """One V4L2 node as text: what it is, whether the depth reader can use it, the config that selects it."""
+    usb = ", ".join(x for x in (f"USB {d['usb_id']}" if d.get("usb_id") else "",
+                                f"serial {d['usb_serial']}" if d.get("usb_serial") else "",
+                                f"at USB port {d['usb_port']}" if d.get("usb_port") else "") if x)
+    head = [f"  {d['path']}  {d.get('card') or d.get('name') or '?'}", *([f"    {usb}"] if usb else [])]
+    if d.get("error"):
+        return [*head, *_wrapped(f"cannot use it: {d['error']}")]
+    formats = d.get("formats") or {}
+    if d.get("metadata_node") and not formats:
+        meta = ", ".join(f.strip() for f in d.get("meta_formats") or []) or "?"
+        return [*head, f"    UVC metadata node ({meta}): timestamps for the depth node, not depth"]
+    depth = [f"{f.strip()} {_rates(formats[f])}" for f in DEPTH_FORMATS if f in formats]
+    if not depth:
+        others = ", ".join(f.strip() for f in formats) or "none"
+        return [*head, f"    no depth format (offers {others}): not a depth camera node"]
+    return [*head, *(f"    depth {text}" for text in depth),
+            f'    use: [camera] backend = "v4l2", path = "{d["path"]}"']
+
+
+def _realsense_lines(d: dict[str, Any]) -> list[str]:
+    """One librealsense device (or why librealsense cannot list any) as text."""
+    if d.get("error"):
+        return _wrapped(f"librealsense: not available ({d['error']})", "  ")
+    usb = f", USB {d['usb_type_descriptor']}" if d.get("usb_type_descriptor") else ""
+    profiles = d.get("depth_profiles") or []
+    return [f"  librealsense  {d.get('name', '?')}",
+            f"    serial {d.get('serial_number', '?')}, firmware {d.get('firmware_version', '?')}{usb}",
+            *_wrapped(f"depth {', '.join(profiles) or 'none'}"),
+            f'    use: [camera] backend = "realsense", serial = "{d.get("serial_number", "")}"']
 
 
 def _probe_lines(probe: dict[str, Any] | None) -> list[str]:

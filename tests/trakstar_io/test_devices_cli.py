@@ -86,3 +86,39 @@ def test_missing_depth_discovery_is_one_clear_line(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(devices.importlib, "import_module", fake)
     result = devices.list_depth()
     assert result["devices"] == [] and "depth discovery is not available in this build" in result["error"]
+
+
+def test_depth_cameras_in_text_are_readable_lines(two_units, tmp_path, monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Text mode names each node, what it is and the config that selects it (JSON only with --json)."""
+    from drivers.depth.fake_v4l2 import FakeCamera, FakeV4L2
+
+    fake = FakeV4L2()
+    fake.add(FakeCamera())  # an SR300: depth node /dev/video0 + metadata node /dev/video1
+    denied = fake.add(FakeCamera(path="/dev/video2", meta_path=None, serial="XYZ", usb_path="1-4"))
+    denied.permission_denied = True
+    fake.write_sysfs(tmp_path)
+    monkeypatch.setattr(devices, "_depth_discovery_kw",
+                        {"sysfs_root": str(tmp_path), "os_layer": fake, "include_realsense": False})
+    assert main(["devices", "--no-probe"]) == 0
+    text = capsys.readouterr().out
+    depth = text[text.index("depth cameras:"):]
+    assert "{" not in depth  # no JSON in text mode
+    assert "  /dev/video0  Intel(R) RealSense(TM) SR300\n    USB 8086:0aa5, serial 0123456789AB, at USB port 2-1" in depth
+    assert "    depth Z16 640x480@60/30/10" in depth
+    assert '    use: [camera] backend = "v4l2", path = "/dev/video0"' in depth
+    assert "  /dev/video1" in depth and "UVC metadata node (UVCH)" in depth
+    assert "  /dev/video2" in depth and "cannot use it:" in depth and "permission denied" in depth
+    assert "no video nodes" not in depth
+    assert all(len(line) <= 80 for line in depth.splitlines())
+
+
+def test_no_v4l2_node_is_said_with_what_to_check(two_units, tmp_path, monkeypatch: pytest.MonkeyPatch,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(devices, "_depth_discovery_kw",
+                        {"sysfs_root": str(tmp_path / "no-sysfs"), "include_realsense": False})
+    assert main(["devices", "--no-probe"]) == 0
+    text = capsys.readouterr().out
+    assert "V4L2: no video nodes (/dev/video*): no camera on the uvcvideo driver;" in text
+    assert "lsmod | grep uvcvideo" in text
+    assert "librealsense: no devices" in text
