@@ -18,6 +18,7 @@ from typing import Any
 from bighand_capture.calibration.file import Calibration, load_calibration
 from bighand_capture.hand.shape import HandShape, load_hand_shape
 from bighand_capture.service.config import Config
+from bighand_capture.service.peercred import PeerCredentials, peer_credentials
 
 
 class StartupError(RuntimeError):
@@ -267,26 +268,30 @@ def check_socket_dir(config: Config) -> CheckResult:
                                                     f"RuntimeDirectory=bighand-capture makes it")
     if not os.access(d, os.W_OK):
         return CheckResult("control socket", False, f"{d} is not writable by the service user")
-    if _service_answers(config.control.socket):
+    live = _service_answers(config.control.socket)
+    if live is not None:
+        who = f" ({live.describe()})" if isinstance(live, PeerCredentials) else ""
+        stop = f"systemctl stop bighand-capture, or kill {live.pid}" if isinstance(live, PeerCredentials) \
+            else "systemctl stop bighand-capture"
         return CheckResult("control socket", False, f"another service is already running on "
-                                                    f"{config.control.socket}: stop it first "
-                                                    f"(systemctl stop bighand-capture)")
+                                                    f"{config.control.socket}{who}: stop it first ({stop})")
     return CheckResult("control socket", True, str(config.control.socket))
 
 
-def _service_answers(path: Path) -> bool:
-    """True if something accepts connections on the Unix socket ``path`` (a live service, not a stale file)."""
+def _service_answers(path: Path) -> PeerCredentials | bool | None:
+    """Who accepts connections on the Unix socket ``path`` (a live service, not a stale file): its
+    credentials from SO_PEERCRED, True when the kernel gives none, None when nothing answers."""
     if not path.is_socket():
-        return False
+        return None
     probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     probe.settimeout(2.0)
     try:
         probe.connect(str(path))
+        return peer_credentials(probe) or True
     except OSError:  # refused (stale), gone, or not ours to open: the server's own start() decides then
-        return False
+        return None
     finally:
         probe.close()
-    return True
 
 
 def run_checks(config: Config, *, disk_free_bytes: Any = None, usb_backend: Any = None,

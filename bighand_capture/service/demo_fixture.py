@@ -73,14 +73,14 @@ shape = "hand.toml"
 calibration = "calibration.toml"
 
 [recording]
-directory = "/tmp/bighand-capture-demo/recordings"
+directory = "~/.cache/bighand-capture-demo/recordings"  # per user: ~ is the user's home
 compression = "lz4"
 rotate_duration_s = 600
 rotate_size_mb = 4096
 min_free_disk_mb = 100
 
 [control]
-socket = "/tmp/bighand-capture-demo/control.sock"
+socket = "~/.cache/bighand-capture-demo/control.sock"  # per user: two users never share a service
 socket_mode = "0660"
 """
 

@@ -22,8 +22,8 @@ def demo_config_text(tmp: Path, *, pace: str = "fast", loop: bool = False, write
         "loop = true": f"loop = {'true' if loop else 'false'}",
         'shape = "hand.toml"': f'shape = "{DEMO / "hand.toml"}"',
         'calibration = "calibration.toml"': f'calibration = "{DEMO / "calibration.toml"}"',
-        'directory = "/tmp/bighand-capture-demo/recordings"': f'directory = "{tmp / "rec"}"',
-        'socket = "/tmp/bighand-capture-demo/control.sock"': f'socket = "{tmp / "run" / "control.sock"}"',
+        'directory = "~/.cache/bighand-capture-demo/recordings"': f'directory = "{tmp / "rec"}"',
+        'socket = "~/.cache/bighand-capture-demo/control.sock"': f'socket = "{tmp / "run" / "control.sock"}"',
         "min_free_disk_mb = 100": f"min_free_disk_mb = {min_free_disk_mb}",
     }
     for a, b in repl.items():

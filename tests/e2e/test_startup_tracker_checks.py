@@ -129,11 +129,18 @@ def test_a_second_service_is_refused_before_any_device_is_opened(make_config, tm
     live = ControlServer(config.control.socket, lambda r: {})
     live.start()
     try:
-        with pytest.raises(StartupError, match="another service is already running"):
+        with pytest.raises(StartupError, match="another service is already running") as info:
             run_checks(config)
     finally:
         live.stop()
     assert opened == []
+    # which process holds the socket, from the kernel (SO_PEERCRED): here, this test's own
+    import pwd
+
+    me = pwd.getpwuid(os.getuid()).pw_name
+    assert f"({config.control.socket}" not in str(info.value)
+    assert f"running on {config.control.socket} (pid {os.getpid()}, user {me} (uid {os.getuid()})): stop it " \
+           f"first (systemctl stop bighand-capture, or kill {os.getpid()})" in str(info.value)
     results, _ = run_checks(config)  # and with the socket gone (a stale file is fine) the checks pass
     assert opened == ["devices"]
     assert any(r.name == "control socket" and r.ok for r in results)
