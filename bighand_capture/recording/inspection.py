@@ -35,6 +35,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
     frames_annotated = 0
     frames_timing_unlocked = 0  # annotations decided before every clock model had locked
     depth_seq: list[int] = []
+    depth_first = depth_last = None  # capture times (log times) of the first and last depth frame, ns
     dropped_before = 0
     samples = 0
     codec = Counter()
@@ -67,6 +68,8 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
                         joint_invalid[reason or "unspecified"] += 1
         elif topic == S.TOPIC_DEPTH_META:
             depth_seq.append(msg.sequence)
+            depth_first = t if depth_first is None else min(depth_first, t)
+            depth_last = t if depth_last is None else max(depth_last, t)
             dropped_before += msg.dropped_before
             codec[msg.codec] += 1
         elif topic == S.TOPIC_TRACKER_SAMPLES:
@@ -86,8 +89,9 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
         "depth": {
             "frames": len(depth_seq),
             "codec": dict(codec),
-            "fps": (len(depth_seq) - 1) / duration
-            if duration > 0 and len(depth_seq) > 1
+            # over the frames' own span: the file's (first to last message of any channel) is longer
+            "fps": (len(depth_seq) - 1) / ((depth_last - depth_first) / 1e9)
+            if depth_first is not None and depth_last > depth_first
             else None,
             "sequence_gaps_frames": seq_missing,
             "dropped_before_reported": dropped_before,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bighand_capture.recording.annotation import FrameAnnotation
 from bighand_capture.recording.inspection import format_report, inspect_recording
@@ -41,3 +42,14 @@ def test_no_gap_placeholder_is_excluded_from_gap_statistics(tmp_path: Path) -> N
     text = format_report(report)
     assert "max 800.0 us" in text
     assert "2 frames with a sensor without a usable record (11 sensor entries" in text
+
+
+def test_fps_is_over_the_frames_own_span(tmp_path: Path) -> None:
+    """The camera's rate, not frames over the whole file (whose markers and status extend it)."""
+    from tests.recording.helpers import FRAME_NS, write_session
+
+    path = tmp_path / "f.mcap"
+    write_session(path, n_frames=20)
+    report = inspect_recording([path])
+    assert report["depth"]["fps"] == pytest.approx(1e9 / FRAME_NS, rel=1e-9)  # 60 fps
+    assert report["duration_s"] > 19 * FRAME_NS / 1e9  # the file spans more than its frames
