@@ -24,7 +24,7 @@ from bighand_capture.hand.shape import (
 )
 
 DESCRIPTION = """\
-Per-subject hand-shape files for the IK (DESIGN.md 6): wrist and MCP positions in the palm sensor's
+Per-subject hand-shape files for the IK: wrist and MCP positions in the palm sensor's
 (S6) frame, bone lengths, half finger thickness, where each nail sensor sits, and how it is mounted.
 
   hand make   from manual measurements (paper figure 3 (c)-(d)) to a hand-shape TOML

@@ -11,7 +11,7 @@ from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, r
 DESCRIPTION = """\
 Rebuild a valid, indexed MCAP file from one that was cut short (power loss, kill -9, disk full):
 every whole record is copied into OUT.mcap, which gets a summary and indexes; the report says
-what could not be read (the open chunk at the moment of the crash: at most ~40 ms of data).
+what could not be read (the open chunk at the moment of the crash: at most ~45 ms: the open 40 ms chunk and the 5 ms queue drain; 0-33 ms measured over 9 kills).
 """
 EPILOG = """\
 examples:

@@ -68,7 +68,7 @@ cycle (rate 240 gives 720 records/s per sensor) and moves its sensors along a re
 EMULATE_EPILOG = """\
 examples:
   bighand-capture trakstar emulate --pty --sensors 3 --rate 240 \\
-      --motion ../shared/data/trakstar/six-sensors-two-units-1.csv
+      --motion fixtures/trakstar/six-sensors-head.csv   # a real recording's first rows
   bighand-capture trakstar emulate --pty --baud 115200 --phase-error-rate 0.001
 """
 

@@ -134,7 +134,7 @@ class RecordingConfig:
     """Where and how sessions are written."""
 
     directory: Path
-    compression: str = "zstd"
+    compression: str = "lz4"  # chunk compression: the whole service at live load fits 0.25 core with it (FORMAT.md)
     rotate_duration_s: float = 600.0
     rotate_size_mb: float = 4096.0
     min_free_disk_mb: float = 1024.0
@@ -424,7 +424,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
     rc = root.table("recording", required=True)
     recording = RecordingConfig(
         directory=rc.path("directory", base, required=True),
-        compression=rc.string("compression", "zstd", choices=COMPRESSIONS),
+        compression=rc.string("compression", "lz4", choices=COMPRESSIONS),
         rotate_duration_s=rc.number("rotate_duration_s", 600.0, minimum=1.0),
         rotate_size_mb=rc.number("rotate_size_mb", 4096.0, minimum=1.0),
         min_free_disk_mb=rc.number("min_free_disk_mb", 1024.0, minimum=0.0),
