@@ -92,6 +92,23 @@ def export_folder(src: Path, out_dir: Path) -> Path:
     return out_dir / subject / session / src.stem
 
 
+def _identity(path: Path, digest: str) -> dict[str, object]:
+    """How ``.complete`` names a source file: path, content hash, and size/mtime for the fast re-run check."""
+    st = path.stat()
+    return {"path": str(path.resolve()), "sha256": digest, "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def _unchanged(recorded: dict, path: Path) -> bool:
+    """The same file, untouched since it was exported (same path, size and mtime): no need to hash it again.
+
+    Why: a re-run over a dataset would otherwise read every finished file once more just to skip it.
+    Anything else (moved, copied, touched, or another file) is decided by the SHA-256.
+    """
+    st = path.stat()
+    return (recorded.get("path") == str(path.resolve()) and recorded.get("size_bytes") == st.st_size
+            and recorded.get("mtime_ns") == st.st_mtime_ns)
+
+
 def file_sha256(path: Path) -> str:
     """Hex SHA-256 of a file's content (what ``.complete`` records to recognise its source)."""
     with open(path, "rb") as f:
@@ -137,8 +154,10 @@ def export_file(
     """
     if folder is None:
         folder = export_folder(src, out_dir)
-    digest = file_sha256(src)
     done = read_complete(folder)
+    if done is not None and _unchanged(done["source"], src):
+        return ExportResult(src, folder, 0, 0, True, [])
+    digest = file_sha256(src)
     if done is not None:
         if done["source"]["sha256"] == digest:
             return ExportResult(src, folder, 0, 0, True, [])
@@ -215,10 +234,10 @@ def export_file(
         )
     record = {
         "format": COMPLETE_FORMAT,
-        "source": {"path": str(src.resolve()), "sha256": digest},
+        "source": _identity(src, digest),
         # the next file of the set, read only for the annotations of this file's last frames
         "next_file": (
-            {"path": str(nxt.resolve()), "sha256": file_sha256(nxt)} if nxt.is_file() else None
+            _identity(nxt, file_sha256(nxt)) if nxt.is_file() else None
         ),
         "frames": n,
         "left_out": {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -47,7 +48,9 @@ def test_same_session_name_of_two_subjects_exports_both(tmp_path: Path) -> None:
     assert ja.keys() == jb.keys() and any((ja[k] != jb[k]).any() for k in ja)
     for r, src in ((ra, a), (rb, b)):
         done = json.loads((r.folder / ".complete").read_text())
-        assert done["source"] == {"path": str(src.resolve()), "sha256": file_sha256(src)}
+        st = src.stat()
+        assert done["source"] == {"path": str(src.resolve()), "sha256": file_sha256(src),
+                                  "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
         assert done["frames"] == r.frames
         assert done["next_file"] is None
 
@@ -69,6 +72,13 @@ def test_folder_completed_from_another_file_is_refused_not_skipped(tmp_path: Pat
     moved = tmp_path / "moved.mcap"
     moved.write_bytes(first.read_bytes())
     assert export_file(moved, out, folder=r.folder).skipped_existing
+    # a file rewritten in place with other content (same path, other mtime) is hashed and refused
+    data = bytearray(first.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    first.write_bytes(bytes(data))
+    os.utime(first, ns=(1, 1))
+    with pytest.raises(ExportError, match="was completed from"):
+        export_file(first, out)
 
 
 def test_complete_marker_without_source_is_refused(tmp_path: Path) -> None:
@@ -160,3 +170,19 @@ def test_cli_prints_the_summary_after_the_bars_in_short_lines(
     for line in out[out.index("frames exported"):].splitlines():
         assert len(line) <= 80, line  # each phrase whole: no terminal wraps it mid-phrase
     assert "left out: 3 with invalid joints, 2 rejected by sync," in out
+
+
+def test_rerun_skips_an_untouched_file_without_hashing_it(tmp_path: Path) -> None:
+    """Same path, size and mtime as recorded: skipped on those alone (a re-run over a dataset does not
+    read every finished file again). Shown by a same-size edit with the mtime put back, which only the
+    hash would see."""
+    src = tmp_path / "t.mcap"
+    write_session(src, n_frames=4)
+    r = export_file(src, tmp_path / "ds")
+    st = src.stat()
+    data = bytearray(src.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    src.write_bytes(bytes(data))
+    os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert export_file(src, tmp_path / "ds").skipped_existing
+    assert json.loads((r.folder / ".complete").read_text())["source"]["mtime_ns"] == st.st_mtime_ns
