@@ -5,18 +5,23 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
-from bighand_capture.cli.errors import CliError, require_file
+from bighand_capture.cli.errors import CliError, UsageError, require_file
 
 DESCRIPTION = """\
 Summarise recordings: duration, channels and message counts, depth frames paired and rejected (by
-reason), tracker-frame gap statistics, IK validity, and file integrity (complete, or truncated and
-where). Several files (a rotated set) are summarised together. Exit code 1 when a file is not whole.
+reason), tracker-frame gap statistics, IK validity, session markers, and file integrity (complete, or
+truncated and where). Arguments are files or session directories (a directory stands for all its
+.mcap files). The files of one rotated set are summarised together; unrelated recordings get one report
+each (with --json: one object for one recording, else {"reports": [...], "ok": ...}). Exit code 1 when a
+file is not whole.
 """
 EPILOG = """\
 examples:
   bighand-capture inspect session.mcap
   bighand-capture inspect session.mcap session.0001.mcap --json
+  bighand-capture inspect /var/lib/bighand-capture/recordings/s07/schemed-1
 """
 
 
@@ -28,20 +33,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("files", type=Path, nargs="+", metavar="FILE.mcap")
+    p.add_argument("files", type=Path, nargs="+", metavar="FILE.mcap|DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from bighand_capture.recording.inspection import format_report, inspect_recording
+    from bighand_capture.recording.inspection import format_report, inspect_recording, recording_sets
     from bighand_capture.recording.reader import RecordingError
 
     for f in args.files:
-        require_file(f)
+        if f.is_dir():
+            if not any(f.glob("*.mcap")):
+                raise UsageError(f"{f} is a directory without .mcap files: name a session directory or files")
+        else:
+            require_file(f)
     try:
-        report = inspect_recording(list(args.files))
+        reports = [inspect_recording(files) for files in recording_sets(list(args.files))]
     except RecordingError as exc:
         raise CliError(str(exc)) from exc
-    print(json.dumps(report, indent=2) if args.json else format_report(report))
-    return 0 if report["ok"] else 1
+    ok = all(r["ok"] for r in reports)
+    if args.json:
+        out: Any = reports[0] if len(reports) == 1 else {"reports": reports, "ok": ok}
+        print(json.dumps(out, indent=2))
+    else:
+        print("\n\n".join(format_report(r) for r in reports))
+    return 0 if ok else 1

@@ -39,6 +39,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
     dropped_before = 0
     samples = 0
     codec = Counter()
+    markers: list[dict[str, Any]] = []
     for topic, t, msg, _path in reader.iter_messages():
         counts[topic] += 1
         first = t if first is None else min(first, t)
@@ -74,6 +75,9 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
             codec[msg.codec] += 1
         elif topic == S.TOPIC_TRACKER_SAMPLES:
             samples += len(msg.unit)
+        elif topic == S.TOPIC_MARKERS:
+            markers.append({"log_time_ns": int(t), "capture_ns": int(msg.capture_ns), "kind": msg.kind,
+                            "text": msg.text})
     g = np.abs(np.concatenate(gaps)) if gaps else np.zeros(0, np.int64)
     seq = np.asarray(sorted(depth_seq), np.int64)
     seq_missing = int((np.diff(seq) - 1).clip(0).sum()) if seq.size > 1 else 0
@@ -97,6 +101,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
             "dropped_before_reported": dropped_before,
         },
         "tracker_samples": samples,
+        "markers": sorted(markers, key=lambda m: m["log_time_ns"]),
         "frames": {
             "annotations": sum(sync.values()),
             "by_sync_class": dict(sync),
@@ -124,6 +129,39 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
     }
 
 
+def _counts(counts: dict[str, int], empty: str = "none") -> str:
+    """{"paired": 8, "rejected": 2} -> "paired 8, rejected 2" (what a reader reads, not a Python repr)."""
+    return ", ".join(f"{k} {v}" for k, v in counts.items()) or empty
+
+
+def recording_sets(paths: list[Path]) -> list[list[Path]]:
+    """Group files into recordings: the files of one rotated set together (in file order), every other
+    file on its own, so that unrelated sessions given together are never merged into one report.
+
+    A directory stands for every ``*.mcap`` in it (a session directory holds one set). Files of a set
+    share their session metadata (subject, session, ``realtime_offset_ns``, ``first_file``); a file
+    without it is a set of its own.
+    """
+    files: list[Path] = []
+    for p in paths:
+        files.extend(sorted(p.glob("*.mcap")) if p.is_dir() else [p])
+    sets: dict[tuple, list[tuple[int, Path]]] = {}
+    for f in dict.fromkeys(files):  # the same file named twice is read once
+        reader = RecordingReader([f], rotated=False)
+        try:
+            reader.load_head()
+        except Exception:  # noqa: BLE001 - not MCAP, unreadable: inspect_recording says what is wrong
+            reader.metadata = {}
+        md = reader.metadata.get("session")
+        if not md or "first_file" not in md:
+            sets[("file", str(f))] = [(0, f)]
+            continue
+        key = (str(f.parent.resolve()), md.get("first_file"), md.get("subject"), md.get("session"),
+               md.get("realtime_offset_ns"))
+        sets.setdefault(key, []).append((int(md.get("file_index", "0") or 0), f))
+    return [[f for _, f in sorted(members)] for members in sets.values()]
+
+
 def format_report(r: dict[str, Any]) -> str:
     """The human form of ``inspect_recording``'s dict."""
     lines = [f"files: {', '.join(r['files'])}"]
@@ -140,11 +178,12 @@ def format_report(r: dict[str, Any]) -> str:
     d = r["depth"]
     fps = f"{d['fps']:.2f}" if d["fps"] else "-"
     lines.append(
-        f"depth: {d['frames']} frames ({fps} fps), codec {d['codec']}, sequence gaps {d['sequence_gaps_frames']}"
+        f"depth: {d['frames']} frames ({fps} fps), codec {_counts(d['codec'])}, "
+        f"sequence gaps {d['sequence_gaps_frames']}"
     )
     f = r["frames"]
     lines.append(
-        f"frames: {f['by_sync_class']} rejected by reason {f['rejected_by_reason']}, "
+        f"frames: {_counts(f['by_sync_class'])}; rejected by reason: {_counts(f['rejected_by_reason'])}; "
         f"{f['without_annotation']} without annotation"
     )
     if f.get("timing_unlocked"):
@@ -164,8 +203,14 @@ def format_report(r: dict[str, Any]) -> str:
     ik = r["ik"]
     lines.append(
         f"IK: {ik['frames_all_joints_valid']}/{ik['frames_annotated']} frames with all joints valid; "
-        f"invalid joints {ik['invalid_joints_by_reason']}"
+        f"invalid joints by reason: {_counts(ik['invalid_joints_by_reason'])}"
     )
+    start = r.get("start_time_ns") or 0
+    markers = r.get("markers", [])
+    lines.append(f"markers: {len(markers)}" + (" (time from the file's start)" if markers else ""))
+    for m in markers:
+        text = f"  {m['text']}" if m["text"] else ""
+        lines.append(f"  {(m['log_time_ns'] - start) / 1e9:9.3f} s  {m['kind']}{text}")
     for i in r["integrity"]:
         state = "ok" if i["ok"] else ("INCOMPLETE" if not i["complete"] else "DAMAGED")
         extra = (

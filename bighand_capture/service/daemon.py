@@ -151,7 +151,13 @@ class Service:
     def status(self) -> dict[str, Any]:
         """The full status snapshot (see status.py) with alerts."""
         st = self.pipeline.status()
+        now_ns = time.time_ns()
         st["service"] = {
+            # when the snapshot was taken: a script that logs `status --json` lines needs it
+            "time_ns": now_ns,  # CLOCK_REALTIME, ns since the epoch
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now_ns // 10**9))
+            + f".{now_ns // 1000 % 10**6:06d}Z",
+            "monotonic_ns": time.monotonic_ns(),  # the recordings' capture clock
             "state": self.state,
             "version": __version__,
             "pid": os.getpid(),

@@ -41,7 +41,9 @@ def test_an_input_that_does_not_exist_is_bad_usage(name: str, tmp_path: Path, ca
     assert f"{MISSING} does not exist" in err and "Traceback" not in err
     (tmp_path / MISSING).mkdir()
     assert main(argv) == 2
-    assert f"{MISSING} is a directory, not a file" in capsys.readouterr().err
+    # inspect takes a session directory (its .mcap files); an empty one is named as such
+    want = "is a directory without .mcap files" if name == "inspect" else "is a directory, not a file"
+    assert f"{MISSING} {want}" in capsys.readouterr().err
 
 
 def test_export_to_a_path_that_is_a_file_is_a_message(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

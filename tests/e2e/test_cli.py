@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -57,8 +58,12 @@ def test_status_record_mark_commands(make_config, capsys: pytest.CaptureFixture)
         assert main(["mark", *c, "sensor", "slipped"]) == 0
         assert "sensor slipped" in capsys.readouterr().out
         wait_for(lambda: (built.pipeline.status()["recording"].get("depth_frames") or 0) > 5, what="frames")
+        before = time.time_ns()
         assert main(["status", *c, "--json"]) == 0
+        after = time.time_ns()
         st = json.loads(capsys.readouterr().out)
+        assert before <= st["service"]["time_ns"] <= after  # stamped when taken
+        assert st["service"]["time_utc"].endswith("Z") and st["service"]["time_utc"][:4].isdigit()
         assert st["recording"]["active"] and st["recording"]["subject"] == "s02"
         assert {d["name"] for d in st["devices"]} == {"tracker0", "tracker1", "camera"}
         assert main(["status", "--socket", str(config.control.socket)]) == 0  # the rich dashboard, once
