@@ -53,41 +53,122 @@ def _call(args: argparse.Namespace, cmd: str, **kw: Any) -> dict[str, Any]:
         client.close()
 
 
-def cmd_status(args: argparse.Namespace) -> int:
-    if args.json and args.watch:
-        client = _client(args)
+class _Watcher:
+    """The status snapshots of a watch: reconnects whenever the service is not reachable (a restart, a
+    service not started yet) and says since when, instead of ending the watch or freezing the last frame.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.client: ControlClient | None = None
+        self.down_since: float | None = None  # time.time() of the first failed snapshot in a row
+        self.error = ""
+
+    def snapshot(self) -> dict[str, Any] | None:
+        """The service's status, or None while it cannot be reached (``down_since``/``error`` say why)."""
         try:
-            while True:
-                print(json.dumps(client.call("status")), flush=True)
-                time.sleep(args.interval)
-        except ControlClientError as exc:
-            raise CliError(str(exc)) from None
-        finally:
-            client.close()
-    if args.json:
-        print(json.dumps(_call(args, "status"), indent=2))
+            if self.client is None:
+                self.client = _client(self.args)
+            st = self.client.call("status")
+        except (CliError, ControlClientError) as exc:
+            if self.client is not None:
+                self.client.close()
+                self.client = None
+            if self.down_since is None:
+                self.down_since = time.time()
+            self.error = str(exc)
+            return None
+        self.down_since = None
+        return st
+
+    def unreachable(self) -> dict[str, Any]:
+        """What a watch shows while the service is away (JSON lines get it as an object too)."""
+        since = self.down_since or time.time()
+        return {"service": {"state": "unreachable", "since_utc": _utc_text(since),
+                            "since_local": time.strftime("%H:%M:%S", time.localtime(since)),
+                            "error": self.error, "retrying_every_s": self.args.interval}}
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+
+
+def _utc_text(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+
+
+def _unreachable_text(down: dict[str, Any]) -> Any:
+    from rich.text import Text
+
+    svc = down["service"]
+    return Text(f"service not reachable since {svc['since_local']} ({svc['error']}); retrying every "
+                f"{svc['retrying_every_s']:g} s (Ctrl-C to leave)", style="bold red")
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    if args.interval <= 0:
+        raise UsageError(f"--interval must be a positive number of seconds, got {args.interval:g}")
+    if args.count is not None and args.count < 1:
+        raise UsageError(f"--count must be at least 1, got {args.count}")
+    if not args.watch:
+        if args.count is not None:
+            raise UsageError("--count goes with --watch")
+        if args.json:
+            print(json.dumps(_call(args, "status"), indent=2))
+            return 0
+        from rich.console import Console
+
+        from bighand_capture.service.dashboard import render
+
+        Console().print(render(_call(args, "status")))
         return 0
+    return _watch(args)
+
+
+def _watch(args: argparse.Namespace) -> int:
+    """``status --watch``: a snapshot every ``--interval`` s until Ctrl-C (or ``--count`` snapshots).
+
+    On a terminal the dashboard is redrawn in place; otherwise (a pipe, a file, a lab display's log)
+    each snapshot is printed after the previous one, so nothing waits for a terminal. Exit code: 0 when
+    the last snapshot reached the service, 1 when it did not.
+    """
     from rich.console import Console
     from rich.live import Live
 
     from bighand_capture.service.dashboard import render
 
+    watcher = _Watcher(args)
     console = Console()
-    if not args.watch:
-        console.print(render(_call(args, "status")))
-        return 0
-    client = _client(args)
+    live: Live | None = None
+    n = 0
+    st: dict[str, Any] | None = None
     try:
-        with Live(render(client.call("status")), console=console, refresh_per_second=4, screen=False) as live:
-            while True:
-                time.sleep(args.interval)
-                live.update(render(client.call("status")))
-    except ControlClientError as exc:
-        raise CliError(f"lost the service: {exc}") from None
+        while True:
+            st = watcher.snapshot()
+            if args.json:
+                print(json.dumps(st if st is not None else watcher.unreachable()), flush=True)
+            else:
+                view = render(st) if st is not None else _unreachable_text(watcher.unreachable())
+                if console.is_terminal:
+                    if live is None:
+                        live = Live(view, console=console, refresh_per_second=4, screen=False)
+                        live.start()
+                    else:
+                        live.update(view)
+                else:
+                    console.print(view)
+                    console.file.flush()
+            n += 1
+            if args.count is not None and n >= args.count:
+                break
+            time.sleep(args.interval)
     except KeyboardInterrupt:
-        return 0
+        pass
     finally:
-        client.close()
+        if live is not None:
+            live.stop()
+        watcher.close()
+    return 0 if st is not None else 1
 
 
 def _record_usage(args: argparse.Namespace) -> int:
@@ -127,10 +208,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                "  bighand-capture status --config fixtures/demo/config.toml",
     )
     _add_target(p)
-    p.add_argument("--watch", action="store_true", help="refresh continuously (Ctrl-C to leave)")
+    p.add_argument("--watch", action="store_true", help="refresh continuously (Ctrl-C to leave); keeps retrying "
+                                                         "while the service is not reachable (a restart)")
     p.add_argument("--json", action="store_true", help="print the raw status as JSON (one object per line "
                                                         "with --watch)")
-    p.add_argument("--interval", type=float, default=1.0, metavar="S", help="refresh period (default 1 s)")
+    p.add_argument("--interval", type=float, default=1.0, metavar="S",
+                   help="refresh period, > 0 (default 1 s); also the retry period while the service is away")
+    p.add_argument("--count", type=int, metavar="N", help="with --watch: stop after N snapshots (for scripts)")
     p.set_defaults(func=cmd_status)
 
     r = subparsers.add_parser(
