@@ -12,10 +12,12 @@ import time
 from typing import Any
 
 from bighand_capture.cli.errors import CliError, UsageError
-from bighand_capture.service.config import ConfigError
+from bighand_capture.service.config import ConfigError, socket_path_for
 from bighand_capture.service.control import ControlClient, ControlClientError
-from bighand_capture.service.daemon import socket_path_for
 from bighand_capture.service.sessions import CAPTURE_MODES
+
+# Only light modules above (no numpy, scipy, IK or pipeline): `mark` should reach the service in tens of
+# ms after Enter, not after the service factory's imports (1.5-2 s measured before).
 
 FIND_HELP = """\
 The service is found by --socket PATH, else by --config PATH (its control.socket), else
@@ -190,8 +192,15 @@ def cmd_record_stop(args: argparse.Namespace) -> int:
 
 
 def cmd_mark(args: argparse.Namespace) -> int:
-    r = _call(args, "mark", text=" ".join(args.text))
-    print(f"marked at {r['time_ns']} ns: {r['text']}")
+    from bighand_capture.cli.main import KEY_PRESS
+
+    # stamped with this command's start (the Enter key), not with when the request arrives
+    r = _call(args, "mark", text=" ".join(args.text), at_ns=KEY_PRESS["monotonic_ns"])
+    wall = KEY_PRESS["wall_s"]
+    stamp = time.strftime("%H:%M:%S", time.localtime(wall)) + f".{int(wall * 1000) % 1000:03d}"
+    into = r.get("into_recording_s")
+    where = f" ({into:.1f} s into {r.get('session')})" if into is not None else ""
+    print(f"marked at {stamp}{where}: {r['text']}")
     return 0
 
 

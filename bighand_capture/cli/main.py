@@ -14,10 +14,15 @@ import importlib
 import logging
 import os
 import sys
+import time
 from collections.abc import Sequence
 
 from bighand_capture import __version__
 from bighand_capture.cli.errors import CliError
+
+#: when the command was started (CLOCK_MONOTONIC ns, and time.time()), i.e. when the operator pressed
+#: Enter: `mark` stamps its marker with it. Set again by each main() call (tests call it in-process).
+KEY_PRESS = {"monotonic_ns": time.monotonic_ns(), "wall_s": time.time()}
 
 COMMAND_MODULES = (
     "bighand_capture.cli.run",
@@ -32,6 +37,17 @@ COMMAND_MODULES = (
     "bighand_capture.cli.hand",
     "bighand_capture.cli.trakstar",
 )
+#: the module of each command: a command imports only its own module (``mark`` must not wait for the IK,
+#: scipy and numba to load); the full parser (``--help``, a mistyped command) imports them all
+COMMAND_MODULE = {
+    "run": "bighand_capture.cli.run", "demo": "bighand_capture.cli.demo",
+    "status": "bighand_capture.cli.control", "record": "bighand_capture.cli.control",
+    "mark": "bighand_capture.cli.control", "devices": "bighand_capture.cli.devices",
+    "replay": "bighand_capture.cli.replay", "inspect": "bighand_capture.cli.inspect",
+    "recover": "bighand_capture.cli.recover", "export": "bighand_capture.cli.export",
+    "calibrate": "bighand_capture.cli.calibrate", "hand": "bighand_capture.cli.hand",
+    "trakstar": "bighand_capture.cli.trakstar",
+}
 
 DESCRIPTION = """\
 Capture system for hand-pose datasets (the BigHand2.2M method): six trakSTAR 6D sensors on a hand,
@@ -42,8 +58,19 @@ Start with `bighand-capture demo`: the whole service on a bundled recorded sessi
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full command-line parser with every registered subcommand."""
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The command word of ``argv`` (skipping the global options), or None."""
+    it = iter(argv)
+    for arg in it:
+        if arg == "--log-level":
+            next(it, None)
+        elif not arg.startswith("-"):
+            return arg
+    return None
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command-line parser: every subcommand, or only ``command``'s module when it names one."""
     parser = argparse.ArgumentParser(
         prog="bighand-capture",
         description=DESCRIPTION,
@@ -57,14 +84,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="log verbosity on stderr (default INFO)",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module_name in COMMAND_MODULES:
+    modules = [COMMAND_MODULE[command]] if command in COMMAND_MODULE else COMMAND_MODULES
+    for module_name in modules:
         importlib.import_module(module_name).register(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
-    parser = build_parser()
+    KEY_PRESS.update(monotonic_ns=time.monotonic_ns(), wall_s=time.time())
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, args.log_level),

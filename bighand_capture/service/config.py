@@ -483,3 +483,14 @@ def load_config(path: str | os.PathLike[str]) -> Config:
 def socket_path_from_config(path: str | os.PathLike[str]) -> Path:
     """The control socket named in a config file (for the client commands' ``--config``)."""
     return load_config(path).control.socket
+
+
+def socket_path_for(socket: str | None, config: str | None) -> Path:
+    """Where the client commands find the service: --socket, else --config's control.socket, else
+    $BIGHAND_CAPTURE_SOCKET, else the default (here, not in daemon.py: the clients must stay light)."""
+    if socket:
+        return Path(socket)
+    if config:
+        return load_config(config).control.socket
+    env = os.environ.get("BIGHAND_CAPTURE_SOCKET")
+    return Path(env) if env else DEFAULT_SOCKET_PATH

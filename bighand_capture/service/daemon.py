@@ -48,6 +48,23 @@ log = logging.getLogger(__name__)
 COMMANDS = ("status", "record.start", "record.stop", "mark")
 
 
+MARK_MAX_AGE_NS = 60_000_000_000  # a client's key-press time older than this is not a key press of now
+
+
+def _mark_time(value: object) -> int | None:
+    """The client's CLOCK_MONOTONIC time of the key press (``at_ns``), checked: an int of this machine's
+    clock, not in the future, at most a minute old. None when the client sent none (mark at arrival)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SessionError("at_ns", f"expected an integer CLOCK_MONOTONIC time in ns, got {value!r}")
+    now = time.monotonic_ns()
+    if not now - MARK_MAX_AGE_NS <= value <= now:
+        raise SessionError("at_ns", f"{value} is not a CLOCK_MONOTONIC time of this machine within the last "
+                                    f"{MARK_MAX_AGE_NS // 10**9} s (now {now})")
+    return value
+
+
 class Service:
     """One running capture service (a pipeline and its control socket)."""
 
@@ -89,7 +106,7 @@ class Service:
             "status": set(),
             "record.start": {"subject", "session", "mode"},
             "record.stop": set(),
-            "mark": {"text"},
+            "mark": {"text", "at_ns"},
         }.get(cmd, set())
         if cmd not in COMMANDS:
             raise ControlError("unknown_command", f"{cmd!r} is not one of {', '.join(COMMANDS)}")
@@ -108,11 +125,15 @@ class Service:
                 except RuntimeError as exc:
                     raise ControlError("not_recording", str(exc)) from None
             text = validate_mark(request.get("text"))
+            at = _mark_time(request.get("at_ns"))
             try:
-                t = self.pipeline.mark(text)
+                t = self.pipeline.mark(text, at)
             except RuntimeError as exc:
                 raise ControlError("not_recording", str(exc)) from None
-            return {"time_ns": t, "text": text}
+            sess = self.pipeline.session
+            return {"time_ns": t, "text": text,
+                    "into_recording_s": (t - sess.started_ns) / 1e9 if sess is not None else None,
+                    "session": f"{sess.subject}/{sess.session}" if sess is not None else None}
         except SessionError as exc:
             raise ControlError("bad_request", str(exc)) from None
 
@@ -334,15 +355,3 @@ class Service:
         finally:
             summary = self.shutdown()
         return summary
-
-
-def socket_path_for(socket: str | None, config: str | None) -> Path:
-    """Where the client commands find the service: --socket, else --config's control.socket, else default."""
-    from bighand_capture.service.config import DEFAULT_SOCKET_PATH
-
-    if socket:
-        return Path(socket)
-    if config:
-        return load_config(config).control.socket
-    env = os.environ.get("BIGHAND_CAPTURE_SOCKET")
-    return Path(env) if env else DEFAULT_SOCKET_PATH

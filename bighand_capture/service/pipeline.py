@@ -590,16 +590,21 @@ class Pipeline:
         log.info("recording stopped (%s): %s", reason, summary.get("file"))
         return summary
 
-    def mark(self, text: str) -> int:
-        """Write a session marker at the current capture time; returns its time (ns)."""
+    def mark(self, text: str, at_monotonic_ns: int | None = None) -> int:
+        """Write a session marker; returns its capture time (ns).
+
+        At the current capture time, or at ``at_monotonic_ns`` (a CLOCK_MONOTONIC time on this machine:
+        when the operator pressed Enter, sent by the client) mapped onto the pipeline's clock.
+        """
         with self._lock:
             rec, sess = self.recorder, self.session
             if rec is None or sess is None:
                 raise RuntimeError("not recording: a mark belongs to a session (record start first)")
             now = self.clock_ns()
-            rec.put_marker(now, text)
+            t = now if at_monotonic_ns is None else now - (time.monotonic_ns() - at_monotonic_ns)
+            rec.put_marker(t, text)
             sess.marks += 1
-        return now
+        return t
 
     def check_recorder(self) -> str | None:
         """If the open recorder failed (disk full, I/O error), stop it cleanly; returns the reason."""

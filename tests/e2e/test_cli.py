@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import pytest
 from bighand_capture.cli.main import main
 from bighand_capture.service.checks import run_checks
 from bighand_capture.service.config import load_config
+from bighand_capture.service.control import ControlClient
 from bighand_capture.service.factory import build_service
 from tests.e2e.conftest import wait_for
 
@@ -56,7 +58,18 @@ def test_status_record_mark_commands(make_config, capsys: pytest.CaptureFixture)
         assert main(["record", "start", *c, "--subject", "s02", "--session", "cli", "--mode", "random"]) == 0
         assert "recording s02/cli (random)" in capsys.readouterr().out
         assert main(["mark", *c, "sensor", "slipped"]) == 0
-        assert "sensor slipped" in capsys.readouterr().out
+        assert re.fullmatch(r"marked at \d\d:\d\d:\d\d\.\d{3} \(-?\d+\.\d s into s02/cli\): sensor slipped\n",
+                            capsys.readouterr().out)
+        # the marker is stamped with the client's key-press time (CLOCK_MONOTONIC), not the arrival time
+        at = time.monotonic_ns() - 30_000_000_000
+        before = time.monotonic_ns()
+        with ControlClient(config.control.socket) as client:
+            r = client.call("mark", text="pressed 30 s ago", at_ns=at)
+            future = client.send_raw(json.dumps({"cmd": "mark", "text": "x", "at_ns": time.monotonic_ns()
+                                                 + 10**12}).encode() + b"\n")
+        spread = time.monotonic_ns() - before  # both clock reads of the mapping happen inside this span
+        assert at - spread <= r["time_ns"] <= at + spread
+        assert future["error"]["code"] == "bad_request" and "at_ns" in future["error"]["message"]
         wait_for(lambda: (built.pipeline.status()["recording"].get("depth_frames") or 0) > 5, what="frames")
         before = time.time_ns()
         assert main(["status", *c, "--json"]) == 0
@@ -71,7 +84,8 @@ def test_status_record_mark_commands(make_config, capsys: pytest.CaptureFixture)
         assert main(["record", "start", *c, "--subject", "s02"]) == 1
         assert "already recording" in capsys.readouterr().err
         assert main(["record", "stop", *c]) == 0
-        assert "stopped s02/cli" in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert "stopped s02/cli" in out
     finally:
         built.service.shutdown()
     assert main(["status", "--config", str(cfg_path)]) == 1
