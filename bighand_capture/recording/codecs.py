@@ -549,14 +549,20 @@ class DepthEncoder:
         return memoryview(self._zstd.compress(np.ascontiguousarray(planes).tobytes()))
 
 
+_warmed = False  # warm_up() has run (and passed its self-test) in this process
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) every codec kernel now, not on the first live frame.
 
     The writer calls this in ``start()``: a first-time compile takes seconds, during which a live queue
     would overflow.
     """
+    global _warmed
+    if _warmed:  # once per process: every take's writer calls this
+        return
     started_s = time.monotonic()
-    log.info(
+    log.debug(
         "preparing the depth codec (compiled once after an install, a few seconds; "
         "later runs load it from numba's cache)"
     )
@@ -577,7 +583,10 @@ def warm_up() -> None:
             ):  # bytes (read-only) and writable buffers
                 if not np.array_equal(decode_depth(payload, codec, 3, 2), img):
                     raise RuntimeError(f"depth codec {codec} self-test failed")
-    log.info("depth codec ready in %.1f s", time.monotonic() - started_s)
+    took_s = time.monotonic() - started_s
+    # INFO only when it was a compile (seconds, once after an install): a cache load is not news
+    log.log(logging.INFO if took_s > 1.0 else logging.DEBUG, "depth codec ready in %.1f s", took_s)
+    _warmed = True
 
 
 def encode_depth(depth: np.ndarray, codec: str = DEFAULT_CODEC) -> bytes:

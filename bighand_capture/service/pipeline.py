@@ -94,7 +94,7 @@ class Recorder(Protocol):
     def put_status(self, status: dict[str, Any]) -> bool: ...
     def put_clock_preroll(self, capture_ns: int, preroll: ClockPreroll) -> bool: ...
     def put_marker(self, capture_ns: int, text: str) -> bool: ...
-    def put_log(self, capture_ns: int, level: str, text: str) -> bool: ...
+    def put_log(self, capture_ns: int, level: str, text: str, name: str = "service") -> bool: ...
     def close(self, reason: str) -> dict[str, Any]: ...
     def status(self) -> dict[str, Any]: ...
     @property
@@ -297,6 +297,46 @@ class _FlushRequest:
         self.done = threading.Event()
 
 
+#: the loggers whose records (INFO and above) go to the open recording's /log channel: the service's own
+#: and the drivers' (a tracker reconnect, a camera error), so Foxglove's Log panel shows the take's story
+LOGGED_TO_RECORDING = ("bighand_capture", "drivers")
+
+
+class RecordingLogHandler(logging.Handler):
+    """Every log record at INFO and above, while a recording is open, into its /log channel.
+
+    Non-blocking (the writer's queue; a full queue counts the drop). A record logged while one is being
+    put (the writer logging about its own queue) is not put again: no recursion.
+    """
+
+    WRITTEN = "bighand_in_recording"  # a record's attribute: already written to /log by Pipeline.event
+
+    def __init__(self, pipeline: Pipeline) -> None:
+        super().__init__(logging.INFO)
+        self.pipeline = pipeline
+        self._busy = threading.local()
+
+    def handle(self, record: logging.LogRecord) -> bool:
+        """Without the handler lock (``emit`` is thread-safe): a thread that logs while holding a lock the
+        writer needs must not wait for another thread's emit, nor that one for it."""
+        if record.levelno < self.level or not self.filter(record):
+            return False
+        self.emit(record)
+        return True
+
+    def emit(self, record: logging.LogRecord) -> None:
+        rec = self.pipeline.recorder
+        if rec is None or getattr(record, self.WRITTEN, False) or getattr(self._busy, "on", False):
+            return
+        self._busy.on = True
+        try:
+            rec.put_log(self.pipeline.clock_ns(), record.levelname, record.getMessage(), name=record.name)
+        except Exception:  # noqa: BLE001 - logging must never break the caller
+            self.handleError(record)
+        finally:
+            self._busy.on = False
+
+
 class Pipeline:
     """All threads of a running service except the control server (which the Service owns)."""
 
@@ -347,12 +387,15 @@ class Pipeline:
         self.sync_error: str | None = None
         # monotonic ns of the sync loop's latest turn (Service.not_alive stops the watchdog when it stalls)
         self.sync_beat_ns: int = time.monotonic_ns()
+        self._log_handler = RecordingLogHandler(self)
 
     # -- events ---------------------------------------------------------------------------------------
 
     def event(self, level: str, text: str) -> None:
-        """A service event: logged, kept for the status, written to the recording's log channel."""
-        getattr(log, level if level in ("debug", "info", "warning", "error") else "info")(text)
+        """A service event: logged, kept for the status, written to the recording's log channel (whatever
+        the log level: the log handler leaves these records to this method, so none is written twice)."""
+        getattr(log, level if level in ("debug", "info", "warning", "error") else "info")(
+            text, extra={RecordingLogHandler.WRITTEN: True})
         self._events.append((level, text))
         del self._events[:-20]
         rec = self.recorder
@@ -492,6 +535,8 @@ class Pipeline:
 
     def start(self) -> None:
         self.started_ns = self.clock_ns()
+        for name in LOGGED_TO_RECORDING:
+            logging.getLogger(name).addHandler(self._log_handler)
         self._sync_thread.start()
         for d in self.devices:
             d.start()
@@ -540,6 +585,8 @@ class Pipeline:
         summary = None
         if self.recorder is not None:
             summary = self.stop_recording("service stopped")
+        for name in LOGGED_TO_RECORDING:
+            logging.getLogger(name).removeHandler(self._log_handler)
         return summary
 
     # -- recording control --------------------------------------------------------------------------------

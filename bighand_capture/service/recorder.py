@@ -133,8 +133,9 @@ class SessionRecorder:
     def put_marker(self, capture_ns: int, text: str) -> bool:
         return self._count(self.writer.put_marker(capture_ns, "mark", text))
 
-    def put_log(self, capture_ns: int, level: str, text: str) -> bool:
-        return self._count(self.writer.put_log(capture_ns, level.upper(), "service", text))
+    def put_log(self, capture_ns: int, level: str, text: str, name: str = "service") -> bool:
+        """A log line for /log; ``name`` is the logger's (e.g. ``drivers.trakstar.tracker``)."""
+        return self._count(self.writer.put_log(capture_ns, level.upper(), name, text))
 
     # -- lifecycle -------------------------------------------------------------------------------------------
 

@@ -253,3 +253,28 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     assert res.status["timing"]["preroll_s"] > 0
     assert all(s["resets"] == 0 for s in res.status["timing"]["streams"] if s["name"].startswith("tracker"))
     assert report["channels"][S.TOPIC_CLOCK_PREROLL] == inspect_recording([out])["channels"][S.TOPIC_CLOCK_PREROLL] == 1
+
+
+def test_every_log_record_at_info_and_above_goes_to_the_recordings_log(service_built) -> None:
+    """Foxglove's Log panel shows the take's story: warnings and errors of the service and the drivers,
+    not only "recording started"; DEBUG stays out, and nothing is written twice."""
+    import logging
+
+    built = service_built()
+    sock = built.service.config.control.socket
+    with ControlClient(sock) as c:
+        c.call("record.start", subject="s01", session="logs")
+        logging.getLogger("bighand_capture.service.test").warning("sensor S3 saturated for 2 s")
+        logging.getLogger("drivers.trakstar.test").error("unit 1: reconnected after 0.4 s")
+        logging.getLogger("bighand_capture.service.test").debug("a debug line")
+        logging.getLogger("someone.else").warning("not ours")
+        stopped = c.call("record.stop")
+    logging.getLogger("bighand_capture.service.test").warning("after the take")
+    logs = [(m.level, m.name, m.message)
+            for _, _, m, _ in RecordingReader(Path(stopped["files"][0])).iter_messages([S.TOPIC_LOG])]
+    texts = [text for _, _, text in logs]
+    assert texts.count("recording started: s01/logs (schemed)") == 1
+    assert (3, "bighand_capture.service.test", "sensor S3 saturated for 2 s") in logs  # foxglove.Log WARNING
+    assert (4, "drivers.trakstar.test", "unit 1: reconnected after 0.4 s") in logs  # ERROR
+    assert "a debug line" not in texts and "not ours" not in texts and "after the take" not in texts
+    assert not any("depth codec" in t for t in texts)  # INFO noise of every take, gone
