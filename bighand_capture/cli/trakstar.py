@@ -1,6 +1,6 @@
 """`bighand-capture trakstar ...`: tools for the trakSTAR driver (decode raw captures, emulate a unit).
 
-A subcommand group: ``decode`` and ``emulate`` live here; more (e.g. ``probe``) register in
+A subcommand group: ``decode``, ``emulate`` and ``extract`` live here; more (e.g. ``probe``) register in
 ``_SUBCOMMANDS`` the same way.
 """
 
@@ -30,8 +30,8 @@ FORMAT_NAMES: dict[str, RecordFormat] = {
 }
 
 GROUP_DESCRIPTION = """\
-Tools for the NDI/Ascension trakSTAR driver: decode a raw byte capture, or run a virtual trakSTAR
-on a pseudo-terminal for dry runs without hardware.
+Tools for the NDI/Ascension trakSTAR driver: decode a raw byte capture, extract one from a
+recording, or run a virtual trakSTAR on a pseudo-terminal for dry runs without hardware.
 """
 
 DECODE_DESCRIPTION = """\
@@ -77,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `trakstar` command group and its subcommands."""
     parser = subparsers.add_parser(
         "trakstar",
-        help="trakSTAR tools: decode raw bytes, emulate a unit",
+        help="trakSTAR tools: decode raw bytes, extract them from a recording, emulate a unit",
         description=GROUP_DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -164,6 +164,19 @@ def record_to_json(rec: TrackerRecord, *, group_mode: bool) -> dict:
     return obj
 
 
+def looks_like_group_mode(head: bytes, fmt: RecordFormat, range_in: int, button: bool) -> tuple[int, ...] | None:
+    """The ports of ``head`` when it decodes as a group-mode stream without a phase error, else None.
+
+    Why: a group-mode capture decoded without ``--group-mode`` loses one address byte per record, which
+    shows only as a phase error per record (90 of 90 records) while everything else looks plausible.
+    """
+    trial = RecordDecoder(fmt, group_mode=True, ports=tuple(range(14)), range_in=range_in, button=button)
+    records = list(trial.feed(head, 0))
+    if len(records) < 4 or trial.stats()["phase_errors"]:
+        return None
+    return tuple(sorted({r.port for r in records}))
+
+
 def decode_stream(
     src: BinaryIO,
     out: TextIO,
@@ -175,8 +188,9 @@ def decode_stream(
     button: bool,
     unit: int = 0,
     chunk_bytes: int = 1 << 16,
-) -> RecordDecoder:
-    """Decode ``src`` to JSON lines on ``out``; returns the decoder (for its stats)."""
+) -> tuple[RecordDecoder, bytes]:
+    """Decode ``src`` to JSON lines on ``out``; returns the decoder (for its stats) and the first chunk
+    read (for a second look at the stream's head)."""
     first = src.read(chunk_bytes)
     if ports is None:
         ports = _detect_ports(first[:4096], fmt, range_in, button) if group_mode else (0,)
@@ -189,7 +203,7 @@ def decode_stream(
         out.writelines(json.dumps(record_to_json(rec, group_mode=group_mode)) + "\n" for rec in decoder.feed(chunk, 0))
         chunk = src.read(chunk_bytes)
     decoder.close()
-    return decoder
+    return decoder, first
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
@@ -204,7 +218,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CliError(f"cannot read {args.file}: {exc.strerror}") from None
     try:
-        decoder = decode_stream(
+        decoder, head = decode_stream(
             src,
             sys.stdout,
             fmt=fmt,
@@ -231,6 +245,13 @@ def cmd_decode(args: argparse.Namespace) -> int:
         f"invalid records {s['invalid_records']}, records lost (estimated) {s['records_lost']}",
         file=sys.stderr,
     )
+    group_ports = looks_like_group_mode(head, fmt, args.range_in, args.button) \
+        if not args.group_mode and s["phase_errors"] else None
+    if group_ports:
+        raise CliError(
+            f"{s['phase_errors']} phase errors in {s['records']} records: this is a group-mode capture (its "
+            f"first {len(head)} bytes decode with --group-mode without one, ports "
+            f"{','.join(map(str, group_ports))}): pass --group-mode")
     if s["records"] == 0 and s["bytes_discarded"] > 0:
         raise CliError(
             f"no record decoded from {s['bytes_discarded']} bytes: is --format {args.format} "
@@ -328,4 +349,65 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     return 0
 
 
-_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_decode, _add_emulate]
+# ---------------------------------------------------------------------------------------------------
+# extract
+
+EXTRACT_DESCRIPTION = """\
+Write the raw bytes one trakSTAR unit sent during a recording (its /tracker/unitN/raw channel: every
+transport read, in arrival order, concatenated) to a file that `trakstar decode` reads. Prints the decode
+command that fits the recording's configuration (record format; the service streams in group mode).
+"""
+
+
+def _add_extract(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "extract",
+        help="a recording's raw tracker bytes -> a file `trakstar decode` reads",
+        description=EXTRACT_DESCRIPTION,
+        epilog="example:\n  bighand-capture trakstar extract s07/schemed-1/schemed-1.mcap --unit 1 -o unit1.bin",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("recording", type=Path, metavar="RECORDING.mcap", help="first file of the set (the rest is read too)")
+    p.add_argument("--unit", type=int, default=0, help="tracker unit (0-based, default 0)")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="FILE.bin")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    p.set_defaults(func=cmd_extract)
+
+
+def cmd_extract(args: argparse.Namespace) -> int:
+    """`trakstar extract`: concatenate one unit's recorded transport reads into a file."""
+    from bighand_capture.cli.errors import refuse_overwrite
+    from bighand_capture.recording.reader import RecordingError, RecordingReader, TrackerRead
+
+    require_file(args.recording)
+    refuse_overwrite(args.output, args.force)
+    if args.unit < 0:
+        raise UsageError(f"--unit must be 0 or more, got {args.unit}")
+    reads = size = 0
+    partial = args.output.with_name(f".{args.output.name}.partial")
+    try:
+        reader = RecordingReader(args.recording)
+        with open(partial, "wb") as out:
+            for ev in reader.iter_raw(decode_images=False):
+                if isinstance(ev, TrackerRead) and ev.unit == args.unit:
+                    out.write(ev.data)
+                    reads += 1
+                    size += len(ev.data)
+    except (RecordingError, OSError) as exc:
+        partial.unlink(missing_ok=True)
+        raise CliError(f"{args.recording}: {exc}") from None
+    if not reads:
+        partial.unlink(missing_ok=True)
+        raise CliError(f"{args.recording} has no raw reads of tracker unit {args.unit} (/tracker/unit{args.unit}/raw)")
+    partial.replace(args.output)
+    for problem in reader.problems():
+        print(f"warning: {problem}", file=sys.stderr)
+    fmt = reader.metadata.get("session", {}).get("config.tracker.record_format", "")
+    names = {f: n for n, f in FORMAT_NAMES.items()}
+    flag = f"--format {names[RecordFormat[fmt]]}" if fmt in RecordFormat.__members__ else "--format FORMAT"
+    print(f"wrote {args.output}: {size} bytes from {reads} reads of unit {args.unit}; decode with:\n"
+          f"  bighand-capture trakstar decode {args.output} {flag} --group-mode --unit {args.unit}", file=sys.stderr)
+    return 0
+
+
+_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_decode, _add_emulate, _add_extract]
