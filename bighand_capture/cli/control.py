@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from typing import Any
 
@@ -178,8 +179,22 @@ def _record_usage(args: argparse.Namespace) -> int:
 
 
 def cmd_record_start(args: argparse.Namespace) -> int:
-    r = _call(args, "record.start", subject=args.subject, session=args.session, mode=args.mode)
-    print(f"recording {r['subject']}/{r['session']} ({r['mode']}) into {r['directory']}")
+    hand = None
+    if args.hand is not None:
+        from pathlib import Path
+
+        from bighand_capture.cli.errors import require_file
+
+        path = require_file(Path(args.hand), "--hand")
+        try:
+            hand = path.read_text(encoding="utf-8")  # sent as text: the service need not be able to read it
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CliError(f"--hand {path}: cannot read: {exc}") from None
+    r = _call(args, "record.start", subject=args.subject, session=args.session, mode=args.mode, hand=hand)
+    print(f"recording {r['subject']}/{r['session']} ({r['mode']}) into {r['directory']}"
+          + (f"; hand model of subject {r['hand_subject']}" if r.get("hand_subject") else ""))
+    for w in r.get("warnings") or []:
+        print(f"warning: {w}", file=sys.stderr)
     return 0
 
 
@@ -243,6 +258,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     st.add_argument("--subject", required=True, help="subject id, e.g. s01")
     st.add_argument("--session", help="session name (default: the local date and time)")
     st.add_argument("--mode", choices=CAPTURE_MODES, default="schemed", help="capture protocol (default schemed)")
+    st.add_argument("--hand", metavar="FILE", help="the subject's hand-shape file (bighand-capture hand make), used "
+                                                   "from this recording on instead of the configured one")
     st.set_defaults(func=cmd_record_start)
     sp = rs.add_parser("stop", help="stop recording (the file is finished and indexed)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -66,6 +66,28 @@ def _mark_time(value: object) -> int | None:
     return value
 
 
+MAX_HAND_TEXT_CHARS = 32_000  # a hand-shape file is ~2 kB; the control line holds 64 KiB
+
+
+def _hand_from_request(value: object) -> tuple[Any, str] | None:
+    """``record start``'s ``hand`` (a hand-shape file's TOML text): parsed and validated, or None."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip() or len(value) > MAX_HAND_TEXT_CHARS:
+        raise SessionError("hand", f"expected the text of a hand-shape file (at most {MAX_HAND_TEXT_CHARS} "
+                                   f"characters)")
+    import tomllib
+
+    from bighand_capture.hand.shape import HandShape, HandShapeError
+
+    try:
+        return HandShape.from_dict(tomllib.loads(value), source="record start --hand"), value
+    except tomllib.TOMLDecodeError as exc:
+        raise SessionError("hand", f"not valid TOML: {exc}") from None
+    except HandShapeError as exc:
+        raise SessionError("hand", str(exc)) from None
+
+
 class Service:
     """One running capture service (a pipeline and its control socket)."""
 
@@ -105,7 +127,7 @@ class Service:
         cmd = request["cmd"]
         allowed = {"cmd", "id"} | {
             "status": set(),
-            "record.start": {"subject", "session", "mode"},
+            "record.start": {"subject", "session", "mode", "hand"},
             "record.stop": set(),
             "mark": {"text", "at_ns"},
         }.get(cmd, set())
@@ -119,7 +141,7 @@ class Service:
                 return self.status()
             if cmd == "record.start":
                 return self.record_start(request.get("subject"), request.get("session"),
-                                         request.get("mode", "schemed"))
+                                         request.get("mode", "schemed"), hand=request.get("hand"))
             if cmd == "record.stop":
                 try:
                     return self.pipeline.stop_recording("record stop")
@@ -138,8 +160,14 @@ class Service:
         except SessionError as exc:
             raise ControlError("bad_request", str(exc)) from None
 
-    def record_start(self, subject: object, session: object, mode: object) -> dict[str, Any]:
-        """Validate names and start a session; errors name the bad field."""
+    def record_start(self, subject: object, session: object, mode: object, hand: object = None) -> dict[str, Any]:
+        """Validate names and start a session; errors name the bad field.
+
+        ``hand``: the text of a hand-shape file (``record start --hand FILE`` sends it), used from this
+        recording on (and attached to it) instead of the configured one: switching subjects needs no
+        edit of the service's config. A hand model made for another subject than the recording's is
+        said (a warning in the log, the recording's /log and the answer's ``warnings``).
+        """
         if self.state != "running":
             raise ControlError("not_ready", f"the service is {self.state}")
         subject_s = validate_name("subject", subject)
@@ -149,6 +177,10 @@ class Service:
         if directory.exists() and any(directory.glob("*.mcap")):
             raise ControlError("session_exists", f"{subject_s}/{session_s} already has recordings in "
                                                  f"{directory}; choose another --session")
+        new_hand = _hand_from_request(hand)
+        sess = self.pipeline.session
+        if self.pipeline.recorder is not None and sess is not None:  # before any model change: not mid-take
+            raise ControlError("already_recording", f"already recording {sess.subject}/{sess.session}")
         if self.pending_model is not None:
             shape, calibration = self.pending_model
             self.pipeline.processor.set_model(shape, calibration)  # type: ignore[attr-defined]
@@ -157,6 +189,17 @@ class Service:
             self.pending_model = None
             self.pending_files = None
             log.info("recording with the reloaded hand model and calibration")
+        processor: Any = self.pipeline.processor
+        if new_hand is not None:
+            shape, text = new_hand
+            processor.set_model(shape, processor.calibration)
+            self.model_files["hand.toml"] = text.encode()
+            log.info("hand model of subject %s from record start --hand (%s)", shape.subject, shape.source)
+        warnings = []
+        model_subject = getattr(getattr(processor, "shape", None), "subject", None)
+        if model_subject is not None and model_subject.casefold() != subject_s.casefold():
+            warnings.append(f"the hand model is for subject {model_subject!r}, not {subject_s!r}: joints will be "
+                            f"wrong unless that is intended (record start --hand FILE takes the subject's)")
         info = SessionInfo(subject=subject_s, session=session_s, mode=mode_s, directory=directory,
                            started_ns=self.pipeline.clock_ns(), started_wall=time.time())
         try:
@@ -166,7 +209,9 @@ class Service:
         except OSError as exc:
             raise ControlError("io_error", f"cannot open the recording in {directory}: {exc}") from None
         self.notifier.status(f"recording {subject_s}/{session_s}")
-        return info.to_dict()
+        for w in warnings:
+            self.pipeline.event("warning", w)
+        return {**info.to_dict(), "warnings": warnings, "hand_subject": model_subject}
 
     # -- status -------------------------------------------------------------------------------------------
 

@@ -105,3 +105,46 @@ def test_demo_out_that_cannot_be_used_is_a_clear_error(tmp_path: Path, capsys: p
     assert main(["demo", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert want in err and "Traceback" not in err
+
+
+def test_record_start_with_the_subjects_hand_model(make_config, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    """Switching subjects without editing the service's config: `record start --hand FILE`; a hand model of
+    another subject than the recording's is said."""
+    from bighand_capture.recording.reader import RecordingReader
+
+    demo_hand = (Path(__file__).resolve().parents[2] / "fixtures" / "demo" / "hand.toml").read_text()
+    assert 'subject = "S01"' in demo_hand
+    s05 = tmp_path / "s05.toml"
+    s05.write_text(demo_hand.replace('subject = "S01"', 'subject = "s05"'))
+    bad = tmp_path / "bad.toml"
+    bad.write_text(demo_hand.replace("[palm]", "palm_widht_mm = 58.0\n[palm]"))
+    cfg_path = make_config(pace="realtime", loop=True)
+    config = load_config(cfg_path)
+    _, loaded = run_checks(config)
+    built = build_service(config, loaded.shape, loaded.calibration)
+    built.service.start()
+    try:
+        c = ["--config", str(cfg_path)]
+        assert main(["record", "start", *c, "--subject", "s05", "--session", "h1", "--hand", str(bad)]) == 2
+        assert "palm_widht_mm" in capsys.readouterr().err
+        assert main(["record", "start", *c, "--subject", "s05", "--session", "h1", "--hand", str(s05)]) == 0
+        out = capsys.readouterr()
+        assert "hand model of subject s05" in out.out and "warning" not in out.err
+        s07 = tmp_path / "s07.toml"
+        s07.write_text(demo_hand.replace('subject = "S01"', 'subject = "s07"'))
+        # refused while recording, and the running take keeps its model
+        assert main(["record", "start", *c, "--subject", "s07", "--session", "h9", "--hand", str(s07)]) == 1
+        assert "already recording s05/h1" in capsys.readouterr().err
+        assert main(["record", "stop", *c]) == 0
+        first = next((config.recording.directory / "s05" / "h1").glob("*.mcap"))
+        capsys.readouterr()
+        # the model stays until another is given: a recording of s06 with it is warned about
+        assert main(["record", "start", *c, "--subject", "s06", "--session", "h2"]) == 0
+        assert "warning: the hand model is for subject 's05', not 's06'" in capsys.readouterr().err
+        assert main(["record", "stop", *c]) == 0
+    finally:
+        built.service.shutdown()
+    reader = RecordingReader(first)
+    reader.load_head()
+    assert reader.attachments["hand.toml"] == s05.read_bytes()  # the recording carries the model it used
