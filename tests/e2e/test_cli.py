@@ -6,6 +6,7 @@ import json
 import re
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -45,12 +46,18 @@ def test_run_start_up_checks_say_what_to_fix(make_config, tmp_path: Path, capsys
     assert "hand model" in err and "missing-hand.toml not found" in err
 
 
-def test_status_record_mark_commands(make_config, capsys: pytest.CaptureFixture) -> None:
+def _live_service(make_config) -> tuple[Path, Any, Any]:
+    """The demo service in this process, paced in real time and looping: (config path, config, built)."""
     cfg_path = make_config(pace="realtime", loop=True)
     config = load_config(cfg_path)
     _, loaded = run_checks(config)
     built = build_service(config, loaded.shape, loaded.calibration)
     built.service.start()
+    return cfg_path, config, built
+
+
+def test_status_record_mark_commands(make_config, capsys: pytest.CaptureFixture) -> None:
+    cfg_path, config, built = _live_service(make_config)
     try:
         c = ["--config", str(cfg_path)]
         assert main(["record", "start", *c, "--subject", "../s02"]) == 2  # a name the service refuses: bad usage
@@ -119,11 +126,7 @@ def test_record_start_with_the_subjects_hand_model(make_config, tmp_path: Path,
     s05.write_text(demo_hand.replace('subject = "S01"', 'subject = "s05"'))
     bad = tmp_path / "bad.toml"
     bad.write_text(demo_hand.replace("[palm]", "palm_widht_mm = 58.0\n[palm]"))
-    cfg_path = make_config(pace="realtime", loop=True)
-    config = load_config(cfg_path)
-    _, loaded = run_checks(config)
-    built = build_service(config, loaded.shape, loaded.calibration)
-    built.service.start()
+    cfg_path, config, built = _live_service(make_config)
     try:
         c = ["--config", str(cfg_path)]
         assert main(["record", "start", *c, "--subject", "s05", "--session", "h1", "--hand", str(bad)]) == 2
