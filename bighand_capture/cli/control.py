@@ -123,7 +123,8 @@ def cmd_status(args: argparse.Namespace) -> int:
 
         from bighand_capture.service.dashboard import render
 
-        Console().print(render(_call(args, "status")))
+        console = Console()
+        console.print(render(_call(args, "status"), height=console.height if console.is_terminal else None))
         return 0
     return _watch(args)
 
@@ -151,7 +152,8 @@ def _watch(args: argparse.Namespace) -> int:
             if args.json:
                 print(json.dumps(st if st is not None else watcher.unreachable()), flush=True)
             else:
-                view = render(st) if st is not None else _unreachable_text(watcher.unreachable())
+                height = console.height if console.is_terminal else None  # compact on a small terminal
+                view = render(st, height) if st is not None else _unreachable_text(watcher.unreachable())
                 if console.is_terminal:
                     if live is None:
                         live = Live(view, console=console, refresh_per_second=4, screen=False)

@@ -1,12 +1,17 @@
 """The operator's dashboard: one status snapshot rendered as rich tables, coloured by the alert thresholds.
 
-``render(status)`` returns a rich renderable; ``status --watch`` refreshes it in a ``rich.live.Live``.
+``render(status, height)`` returns a rich renderable; ``status --watch`` refreshes it in a ``rich.live.Live``.
+The full view needs ~``FULL_VIEW_ROWS`` rows; on a smaller terminal (80x24 included) a compact view shows the
+header, the alerts and one line per section, anything red or amber first. Counters are labelled with what
+they count since: devices since the service started, timing/sync/IK since the last record start or stop
+(the processor restarts with each recording, so a take's figures are its own).
 Colours come from ``status.assess`` (the same thresholds the service logs alerts with), so what turns
 red on screen is what the journal reports.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from rich.console import Group
@@ -17,6 +22,7 @@ from rich.text import Text
 from bighand_capture.service.status import AMBER, OK, RED, level_of
 
 STYLE = {OK: "green", AMBER: "yellow", RED: "bold red"}
+FULL_VIEW_ROWS = 64  # what the full view takes with two units, six sensors and a few alerts
 
 
 def _fmt(v: Any, spec: str = "", none: str = "-") -> str:
@@ -38,21 +44,85 @@ def _bytes_mb(n: Any) -> str:
     return "-" if n is None else f"{n / 1e6:.1f}"
 
 
-def render(status: dict[str, Any]) -> Group:
-    """All sections of the dashboard for one snapshot."""
-    alerts = status.get("alerts", [])
+def _model_line(status: dict[str, Any]) -> Text:
+    """The hand model and calibration in use, the last mark, frame->annotation latency."""
+    model = status.get("model") or {}
+    mark = status.get("last_mark")
+    lat = status.get("latency_ms") or {}
+    line = Text()
+    line.append(f"hand {model.get('hand_subject') or '?'}  calibration rms {_fmt(model.get('calibration_rms_px'), '.2f')} px  ")
+    line.append(f"frame->annotation p50 {_fmt(lat.get('p50'), '.0f')} p99 {_fmt(lat.get('p99'), '.0f')} ms  ")
+    if mark:
+        line.append(f"last mark {mark['into_recording_s']:.1f} s into {mark['session']}: {mark['text']}")
+    return line
+
+
+def _header(status: dict[str, Any]) -> Text:
     svc = status.get("service", {})
     rec = status.get("recording", {})
     head = Text()
     head.append("bighand-capture ", style="bold")
     head.append(f"{svc.get('state', '?')}  ", style=STYLE[OK if svc.get("state") == "running" else AMBER])
-    head.append(f"devices: {svc.get('devices_mode', '?')}  uptime {_fmt(svc.get('uptime_s'), '.0f')} s  ")
+    head.append(f"{svc.get('devices_mode', '?')} devices  uptime {_fmt(svc.get('uptime_s'), '.0f')} s  ")
     if rec.get("active"):
-        head.append(f"REC {rec.get('subject')}/{rec.get('session')} ({rec.get('mode')})", style="bold red")
+        head.append(f"REC {rec.get('subject')}/{rec.get('session')} ({rec.get('mode')}) "
+                    f"{_fmt(rec.get('duration_s'), '.0f')} s", style="bold red")
     else:
         head.append("not recording", style="dim")
+    head.append("\n")
+    head.append_text(_model_line(status))
+    return head
 
-    dev = Table(title="devices", expand=True, title_justify="left")
+
+def _alerts(alerts: list[dict[str, Any]], limit: int) -> Text:
+    al = Text()
+    ordered = sorted(alerts, key=lambda a: a["level"] != RED)  # red first
+    for a in ordered[:limit]:
+        al.append(("RED   " if a["level"] == RED else "AMBER ") + a["message"] + "\n", style=STYLE[a["level"]])
+    if len(ordered) > limit:
+        al.append(f"... and {len(ordered) - limit} more\n", style="yellow")
+    if not alerts:
+        al.append("no alerts", style="green")
+    return al
+
+
+def render_compact(status: dict[str, Any]) -> Group:
+    """The dashboard for a small terminal (80x24): header, alerts, one line per section."""
+    alerts = status.get("alerts", [])
+    lines = [Panel(_header(status)), Panel(_alerts(alerts, 6), title="alerts")]
+    devs = status.get("devices", [])
+    bad = [d for d in devs if level_of(alerts, f"devices.{d.get('name')}") != OK or d.get("state") != "streaming"]
+    dev = Text("devices: ")
+    for d in bad + [d for d in devs if d not in bad]:
+        name = d.get("name", "?")
+        lv = level_of(alerts, f"devices.{name}")
+        dev.append(f"{name} {d.get('state')} {_fmt(d.get('rate_hz'), '.0f')}/{_fmt(d.get('expected_hz'), '.0f')} Hz  ",
+                   style=STYLE[lv])
+    sensors = status.get("sensors", [])
+    sen_bad = [s.get("name", "?") for s in sensors if level_of(alerts, f"sensors.{s.get('name')}") != OK]
+    sen = Text(f"sensors: {len(sensors) - len(sen_bad)} of {len(sensors)} ok" +
+               (f"; check {', '.join(sen_bad)}" if sen_bad else ""), style=STYLE[RED if sen_bad else OK])
+    sync, ik, rec = status.get("sync", {}), status.get("ik", {}), status.get("recording", {})
+    gap = sync.get("gap_us") or {}
+    syn = Text(f"sync (this take): {_fmt(sync.get('paired'))}/{_fmt(sync.get('frames'))} paired, gap p99 "
+               f"{_fmt(gap.get('p99'), '.0f')} us;  IK valid {_fmt(ik.get('valid_pct'), '.1f')} %",
+               style=STYLE[max((level_of(alerts, k) for k in ("sync", "ik")), key=[OK, AMBER, RED].index)])
+    tl = rec.get("time_left_s")
+    rc = Text(f"recording: {Path(rec.get('file') or '-').name}  disk left {_fmt(None if tl is None else tl / 60, '.0f')} min"
+              if rec.get("active") else "recording: off", style=STYLE[level_of(alerts, "recording")])
+    return Group(*lines, dev, sen, syn, rc)
+
+
+def render(status: dict[str, Any], height: int | None = None) -> Group:
+    """All sections of the dashboard for one snapshot; the compact view when ``height`` (terminal rows)
+    is below what the full view needs."""
+    if height is not None and height < FULL_VIEW_ROWS:
+        return render_compact(status)
+    alerts = status.get("alerts", [])
+    rec = status.get("recording", {})
+    head = _header(status)
+
+    dev = Table(title="devices (counters since the service started)", expand=True, title_justify="left")
     for col in ("device", "state", "rate Hz", "expected", "drops", "reconnects", "overflow"):
         dev.add_column(col, justify="right" if col not in ("device", "state") else "left")
     for d in status.get("devices", []):
@@ -78,19 +148,20 @@ def render(status: dict[str, Any]) -> Group:
                     _fmt(s.get("unhealthy_records")))
 
     timing = status.get("timing", {})
-    tim = Table(title="timing", expand=True, title_justify="left")
-    for col in ("stream", "locked", "drift ppm", "uncertainty us", "lost", "resets"):
+    tim = Table(title="timing (since the last record start/stop)", expand=True, title_justify="left")
+    for col in ("stream", "locked", "drift ppm", "uncertainty us", "records lost", "resets"):
         tim.add_column(col, justify="left" if col == "stream" else "right")
     for st in timing.get("streams", []):
         n = st.get("name", "?")
         tim.add_row(n, _cell(_fmt(st.get("locked")), level_of(alerts, f"timing.{n}.locked")),
                     _cell(_fmt(st.get("drift_ppm"), ".1f"), level_of(alerts, f"timing.{n}.drift")),
                     _fmt(st.get("uncertainty_us"), ".1f"), _fmt(st.get("lost")), _fmt(st.get("resets")))
-    tim.caption = f"offset between units: {_fmt(timing.get('unit_offset_us'), '.1f')} us"
+    tim.caption = (f"offset between units: {_fmt(timing.get('unit_offset_us'), '.1f')} us; records lost: missing "
+                   f"report counters; devices' drops: gap events (tracker) or frames (camera) since start")
 
     sync = status.get("sync", {})
     gap = sync.get("gap_us") or {}
-    syn = Table(title="sync", expand=True, title_justify="left")
+    syn = Table(title="sync (since the last record start/stop)", expand=True, title_justify="left")
     for col in ("frames", "paired", "gap p50 us", "gap p99 us", "gap max us", "rejected"):
         syn.add_column(col, justify="right")
     rej = ", ".join(f"{k} {v}" for k, v in (sync.get("rejected") or {}).items() if v) or "none"
@@ -100,7 +171,7 @@ def render(status: dict[str, Any]) -> Group:
 
     ik = status.get("ik", {})
     res = ik.get("residual_mm") or {}
-    ikt = Table(title="IK", expand=True, title_justify="left")
+    ikt = Table(title="IK (since the last record start/stop)", expand=True, title_justify="left")
     for col in ("frames", "valid %", "residual p50 mm", "residual p99 mm", "invalid"):
         ikt.add_column(col, justify="right")
     inv = ", ".join(f"{k} {v}" for k, v in (ik.get("invalid") or {}).items() if v) or "none"
@@ -126,9 +197,5 @@ def render(status: dict[str, Any]) -> Group:
     qline = Text("queues: " + "  ".join(
         f"{n} {v.get('depth')}/{v.get('capacity')} overflow {v.get('overflow')}" for n, v in q.items()),
         style=STYLE[level_of(alerts, "queues")])
-    al = Text()
-    for a in alerts[:8]:
-        al.append(("RED   " if a["level"] == RED else "AMBER ") + a["message"] + "\n", style=STYLE[a["level"]])
-    if not alerts:
-        al.append("no alerts", style="green")
-    return Group(Panel(head), dev, sen, tim, syn, ikt, rc, qline, Panel(al, title="alerts"))
+    # the alerts right under the header: what needs doing is read first
+    return Group(Panel(head), Panel(_alerts(alerts, 8), title="alerts"), dev, sen, tim, syn, ikt, rc, qline)

@@ -388,6 +388,7 @@ class Pipeline:
         # monotonic ns of the sync loop's latest turn (Service.not_alive stops the watchdog when it stalls)
         self.sync_beat_ns: int = time.monotonic_ns()
         self._log_handler = RecordingLogHandler(self)
+        self.last_mark: dict[str, Any] | None = None  # the latest `mark` (the dashboard shows it)
 
     # -- events ---------------------------------------------------------------------------------------
 
@@ -651,6 +652,8 @@ class Pipeline:
             t = now if at_monotonic_ns is None else now - (time.monotonic_ns() - at_monotonic_ns)
             rec.put_marker(t, text)
             sess.marks += 1
+            self.last_mark = {"text": text, "into_recording_s": (t - sess.started_ns) / 1e9,
+                              "session": f"{sess.subject}/{sess.session}"}
         return t
 
     def check_recorder(self) -> str | None:
@@ -690,6 +693,11 @@ class Pipeline:
             status["recording"] = {"active": True} | sess.to_dict(now) | r
         else:
             status["recording"] = {"active": False, "last_session": self.last_session}
+        shape = getattr(self.processor, "shape", None)
+        calib = getattr(self.processor, "calibration", None)
+        status["model"] = {"hand_subject": getattr(shape, "subject", None), "hand_source": getattr(shape, "source", None),
+                           "calibration_rms_px": getattr(calib, "rms_px", None)}
+        status["last_mark"] = self.last_mark
         lat = self.latency_ns_window
         if lat:
             import numpy as np
