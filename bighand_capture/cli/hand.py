@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, require_file
 from bighand_capture.hand.ik import HandIK, describe_flags
 from bighand_capture.hand.kinematics import forward_kinematics
 from bighand_capture.hand.names import FINGERS, JOINT_NAMES, N_DOF
@@ -24,7 +24,7 @@ from bighand_capture.hand.shape import (
 )
 
 DESCRIPTION = """\
-Per-subject hand-shape files for the IK (DESIGN.md 6): wrist and MCP positions in the palm sensor's
+Per-subject hand-shape files for the IK: wrist and MCP positions in the palm sensor's
 (S6) frame, bone lengths, half finger thickness, where each nail sensor sits, and how it is mounted.
 
   hand make   from manual measurements (paper figure 3 (c)-(d)) to a hand-shape TOML
@@ -88,10 +88,9 @@ def cmd_make(args: argparse.Namespace) -> int:
         return 0
     if args.measurements is None or args.output is None:
         raise UsageError("hand make needs --measurements FILE and -o FILE (or --template)")
+    require_file(args.measurements, "--measurements")
     try:
         doc = tomllib.loads(args.measurements.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CliError(f"{args.measurements}: not found") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise CliError(f"{args.measurements}: cannot read: {exc}") from None
     if args.subject:
@@ -99,8 +98,8 @@ def cmd_make(args: argparse.Namespace) -> int:
     try:
         m = HandMeasurements.from_dict(doc, source=args.measurements)
         shape = shape_from_measurements(m, source=f"manual measurements ({args.measurements.name})")
-    except HandShapeError as exc:
-        raise CliError(str(exc)) from None
+    except HandShapeError as exc:  # the shape's plausibility checks know the field, not the file: name it
+        raise CliError(str(exc) if exc.source is not None else f"{args.measurements}: {exc}") from None
     text = shape.to_toml()
     if str(args.output) == "-":
         sys.stdout.write(text)
@@ -112,8 +111,7 @@ def cmd_make(args: argparse.Namespace) -> int:
 
 
 def _write(path: Path, text: str, force: bool) -> None:
-    if path.exists() and not force:
-        raise CliError(f"{path}: exists (pass --force to overwrite)")
+    refuse_overwrite(path, force)
     try:
         path.write_text(text, encoding="utf-8")
     except OSError as exc:
@@ -143,6 +141,7 @@ def self_test(shape: HandShape) -> dict[str, Any]:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """`hand check FILE`."""
+    require_file(Path(args.file))
     try:
         shape = HandShape.load(args.file)
     except HandShapeError as exc:

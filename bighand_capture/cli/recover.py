@@ -6,12 +6,12 @@ import argparse
 import json
 from pathlib import Path
 
-from bighand_capture.cli.errors import CliError, UsageError
+from bighand_capture.cli.errors import CliError, UsageError, refuse_overwrite, require_file
 
 DESCRIPTION = """\
 Rebuild a valid, indexed MCAP file from one that was cut short (power loss, kill -9, disk full):
 every whole record is copied into OUT.mcap, which gets a summary and indexes; the report says
-what could not be read (the open chunk at the moment of the crash: at most ~40 ms of data).
+what could not be read (the open chunk at the moment of the crash: at most ~45 ms: the open 40 ms chunk and the 5 ms queue drain; 0-33 ms measured over 9 kills).
 """
 EPILOG = """\
 examples:
@@ -36,6 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="lz4",
         help="chunk compression of OUT",
     )
+    p.add_argument("--force", action="store_true", help="overwrite an existing OUT.mcap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -44,10 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from bighand_capture.recording.reader import RecordingError
     from bighand_capture.recording.recover import recover_file
 
-    if not args.input.is_file():
-        raise UsageError(f"input {args.input} does not exist")
+    require_file(args.input, "input")
     if args.output.resolve() == args.input.resolve():
         raise UsageError("the output must be a new file, not the input")
+    refuse_overwrite(args.output, args.force)
     try:
         report = recover_file(args.input, args.output, compression=args.compression)
     except RecordingError as exc:

@@ -1,16 +1,27 @@
 """Export recordings to the BigHand2.2M layout (what `bighand-capture export` writes).
 
-Per input file, a folder ``DIR/<file stem>/`` with
+Per input file, a folder ``DIR/<subject>/<session>/<file stem>/`` (subject and session from the file's
+session metadata, so sessions of the same name from different subjects never meet) with
   - ``image_D%08d.png``: depth as 16-bit PNG in millimetres (numbered from 1 in file order),
   - ``annotation.txt``: one line per image: the image name then 63 floats, the 21 joints' x y z in
     camera coordinates, mm, in the BigHand2.2M joint order,
   - ``intrinsics.txt``: ``fx fy cx cy width height`` (pixels) from /camera/calibration,
-  - ``.complete``: written last; a folder with it is skipped on a re-run (resumable).
+  - ``frames.tsv``: which recorded frame each image is: image name, depth sequence, capture time
+    (CLOCK_MONOTONIC ns, as in the recording) and the same as UTC,
+  - ``.complete``: written last, JSON: the source file(s) with their SHA-256 and the counts. A folder
+    with it is skipped on a re-run when its source has the same content (resumable), and refused when
+    it was completed from a different file (never silently taken for this one's export).
 Images are written to a temporary name and renamed, so an interrupted export never leaves a torn PNG.
+The folder is made once the file has been read (at its first image, or before its text files): a
+file that cannot be read leaves no folder behind; one with nothing to export gets a folder whose
+``.complete`` says why.
 """
 
 from __future__ import annotations
 
+import datetime
+import hashlib
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,12 +30,20 @@ import cv2
 import numpy as np
 
 from bighand_capture.recording import schemas as S
-from bighand_capture.recording.reader import RecordingReader
+from bighand_capture.recording.reader import RecordingError, RecordingReader
 from bighand_capture.recording.writer import rotated_path
+from bighand_capture.service.sessions import SessionError, validate_name
 
 COMPLETE_MARKER = ".complete"
 ANNOTATION_FILE = "annotation.txt"
 INTRINSICS_FILE = "intrinsics.txt"
+FRAMES_FILE = "frames.tsv"
+FRAMES_HEADER = "image\tdepth_sequence\tcapture_ns\tcapture_utc\n"
+COMPLETE_FORMAT = 1  # version of the .complete JSON (docs/FORMAT.md, export layout)
+
+
+class ExportError(Exception):
+    """A file cannot be exported where asked: the message names the file(s) and the folder."""
 
 
 @dataclass(slots=True)
@@ -53,22 +72,105 @@ def _next_in_set(src: Path) -> Path:
     return rotated_path(src, 1)
 
 
+def export_folder(src: Path, out_dir: Path) -> Path:
+    """Where ``src`` is exported: ``out_dir/<subject>/<session>/<file stem>``, from its session metadata.
+
+    Raises ExportError when the file has no session metadata or its names are not safe path parts
+    (the service only records names that are).
+    """
+    try:
+        info = RecordingReader([src], rotated=False).read_session()
+    except (RecordingError, OSError) as exc:
+        raise ExportError(f"{src}: {exc}") from None
+    try:
+        subject = validate_name("subject", info.subject)
+        session = validate_name("session", info.session)
+    except SessionError as exc:
+        raise ExportError(
+            f"{src}: its session metadata cannot name an export folder ({exc})"
+        ) from None
+    return out_dir / subject / session / src.stem
+
+
+def _identity(path: Path, digest: str) -> dict[str, object]:
+    """How ``.complete`` names a source file: path, content hash, and size/mtime for the fast re-run check."""
+    st = path.stat()
+    return {"path": str(path.resolve()), "sha256": digest, "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def _unchanged(recorded: dict, path: Path) -> bool:
+    """The same file, untouched since it was exported (same path, size and mtime): no need to hash it again.
+
+    Why: a re-run over a dataset would otherwise read every finished file once more just to skip it.
+    Anything else (moved, copied, touched, or another file) is decided by the SHA-256.
+    """
+    st = path.stat()
+    return (recorded.get("path") == str(path.resolve()) and recorded.get("size_bytes") == st.st_size
+            and recorded.get("mtime_ns") == st.st_mtime_ns)
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's content (what ``.complete`` records to recognise its source)."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def read_complete(folder: Path) -> dict | None:
+    """The ``.complete`` record of an export folder, or None when the folder is not finished.
+
+    Raises ExportError when the marker exists but is not this format's JSON (e.g. written by an
+    older version that did not record its source): such a folder cannot be matched to a file.
+    """
+    path = folder / COMPLETE_MARKER
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    try:
+        rec = json.loads(text)
+        rec["source"]["sha256"]
+    except (ValueError, KeyError, TypeError):
+        raise ExportError(
+            f"{path} does not record which file it was exported from; move the folder away or "
+            f"delete it to export again"
+        ) from None
+    return rec
+
+
 def export_file(
-    src: Path, out_dir: Path, include_invalid: bool = False
+    src: Path,
+    out_dir: Path,
+    include_invalid: bool = False,
+    folder: Path | None = None,
 ) -> ExportResult:
     """Export one recording file; frames whose joints are not all valid are skipped unless asked.
 
+    ``folder`` defaults to ``export_folder(src, out_dir)``. A folder already completed from a file
+    with the same content is skipped; one completed from another file raises ExportError naming
+    both (two subjects' sessions of the same name must never be taken for each other).
     The annotations of a file's last frames are in the next file of its rotated set when the writer
     rotated between a frame and its annotation; that file, if present, is read up to them. Every
     depth frame not exported is counted by reason in the result (and the ``.complete`` marker).
     """
-    folder = out_dir / src.stem
-    if (folder / COMPLETE_MARKER).exists():
+    if folder is None:
+        folder = export_folder(src, out_dir)
+    done = read_complete(folder)
+    if done is not None and _unchanged(done["source"], src):
         return ExportResult(src, folder, 0, 0, True, [])
-    folder.mkdir(parents=True, exist_ok=True)
+    digest = file_sha256(src)
+    if done is not None:
+        if done["source"]["sha256"] == digest:
+            return ExportResult(src, folder, 0, 0, True, [])
+        raise ExportError(
+            f"{folder} was completed from {done['source'].get('path')!s} (sha256 "
+            f"{done['source']['sha256'][:12]}...), not from {src} (sha256 {digest[:12]}...): a "
+            f"different recording of the same subject and session; export it to another directory"
+        )
+    offset_ns = RecordingReader([src], rotated=False).read_session().realtime_offset_ns
     nxt = _next_in_set(src)
     reader = RecordingReader([src, nxt] if nxt.is_file() else [src], rotated=False)
     lines: list[str] = []
+    frame_lines: list[str] = []
     skipped = rejected = without_joints = yielded = timing_unlocked = 0
     n = 0
     for fr in reader.iter_annotated_frames(include_rejected=True):
@@ -94,6 +196,8 @@ def export_file(
             timing_unlocked += 1
         name = f"image_D{n:08d}.png"
         target = folder / name
+        if n == 1:  # made with the first image: a file that fails to read leaves no empty folder behind
+            folder.mkdir(parents=True, exist_ok=True)
         if not target.exists():
             tmp = folder / f".{name}.tmp.png"
             if not cv2.imwrite(str(tmp), fr.depth_mm):
@@ -101,6 +205,8 @@ def export_file(
             os.replace(tmp, target)
         joints = np.asarray(ann.joints_camera_mm, np.float64).reshape(-1)
         lines.append(name + "\t" + "\t".join(f"{v:.4f}" for v in joints))
+        capture_ns = int(fr.meta.capture_ns)
+        frame_lines.append(f"{name}\t{fr.meta.sequence}\t{capture_ns}\t{_utc(capture_ns + offset_ns)}\n")
     without_annotation = max(reader.depth_frames_per_file[src] - yielded, 0)
     intr = None
     for _topic, _t, msg, _p in RecordingReader([src], rotated=False).iter_messages(
@@ -108,14 +214,16 @@ def export_file(
     ):
         intr = msg
         break
+    problems = [i.describe() for i in reader.integrity if i.path == src and not i.ok]
+    folder.mkdir(parents=True, exist_ok=True)
     _atomic_write(folder / ANNOTATION_FILE, "".join(line + "\n" for line in lines))
+    _atomic_write(folder / FRAMES_FILE, FRAMES_HEADER + "".join(frame_lines))
     if intr is not None:
         k = list(intr.K)
         _atomic_write(
             folder / INTRINSICS_FILE,
             f"{k[0]} {k[4]} {k[2]} {k[5]} {intr.width} {intr.height}\n",
         )
-    problems = [i.describe() for i in reader.integrity if i.path == src and not i.ok]
     if intr is None:
         problems.append(
             f"{src} has no /camera/calibration message: {INTRINSICS_FILE} not written"
@@ -124,11 +232,23 @@ def export_file(
         problems.append(
             f"{src}: {without_annotation} depth frames have no annotation (not exported)"
         )
-    (folder / COMPLETE_MARKER).write_text(
-        f"{n} frames\n{skipped} with invalid joints left out\n{rejected} rejected by sync\n"
-        f"{without_joints} without joints\n{without_annotation} without annotation\n"
-        f"{timing_unlocked} exported while a clock model was not yet locked\n"
-    )
+    record = {
+        "format": COMPLETE_FORMAT,
+        "source": _identity(src, digest),
+        # the next file of the set, read only for the annotations of this file's last frames
+        "next_file": (
+            _identity(nxt, file_sha256(nxt)) if nxt.is_file() else None
+        ),
+        "frames": n,
+        "left_out": {
+            "invalid_joints": skipped,
+            "rejected_by_sync": rejected,
+            "without_joints": without_joints,
+            "without_annotation": without_annotation,
+        },
+        "timing_unlocked": timing_unlocked,
+    }
+    _atomic_write(folder / COMPLETE_MARKER, json.dumps(record, indent=2) + "\n")
     return ExportResult(
         src,
         folder,
@@ -141,6 +261,13 @@ def export_file(
         without_annotation,
         timing_unlocked,
     )
+
+
+def _utc(realtime_ns: int) -> str:
+    """CLOCK_REALTIME ns as ISO 8601 UTC with microseconds (e.g. 2026-12-18T17:33:13.123456Z)."""
+    sec, ns = divmod(realtime_ns, 1_000_000_000)  # whole seconds: no float rounding of the microseconds
+    t = datetime.datetime.fromtimestamp(sec, datetime.timezone.utc).replace(microsecond=ns // 1000)
+    return t.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -18,6 +18,7 @@ from typing import Any
 from bighand_capture.calibration.file import Calibration, load_calibration
 from bighand_capture.hand.shape import HandShape, load_hand_shape
 from bighand_capture.service.config import Config
+from bighand_capture.service.peercred import PeerCredentials, peer_credentials
 
 
 class StartupError(RuntimeError):
@@ -132,7 +133,11 @@ def check_devices(config: Config, *, usb_backend: Any = None, v4l2_os_layer: Any
     else:
         try:
             import pyrealsense2  # noqa: F401
-            out.append(CheckResult("camera", True, "librealsense available"))
+            if cam.path and not Path(cam.path).is_file():
+                out.append(CheckResult("camera", False, f"recording {cam.path} not found: fix camera.path"))
+            else:
+                out.append(CheckResult("camera", True, f"librealsense available; playing {cam.path}"
+                                       if cam.path else "librealsense available"))
         except ImportError:
             out.append(CheckResult("camera", False, "camera.backend = \"realsense\" needs pyrealsense2: "
                                                     "pip install 'bighand-capture[realsense]'"))
@@ -174,6 +179,34 @@ def _check_usb_unit(index: int, serial: str | None, backend: Any = None) -> Chec
     seen = ", ".join(u.serial_number or f"unreadable serial ({u.error})" for u in found)
     return CheckResult(f"tracker unit {index}", False, f"no trakSTAR with serial {serial} (found: {seen}): check "
                                                       f"tracker.units[{index}].serial against `bighand-capture devices`")
+
+
+def check_serial_lines(config: Config) -> list[CheckResult]:
+    """Each RS-232 unit's line carries the configured stream (rate, sensors, record format), before connecting.
+
+    The same refusal the unit control makes (``drivers.trakstar.unit.check_line_capacity``), found here
+    without opening a port: six sensors at 720 records/s need USB.
+    """
+    from drivers.trakstar.serial_transport import bytes_per_s
+    from drivers.trakstar.types import RecordFormat
+    from drivers.trakstar.unit import ConfigurationError, check_line_capacity
+
+    fmt = RecordFormat[config.tracker.record_format]
+    out = []
+    for i, u in enumerate(config.tracker.units):
+        if u.transport != "serial":
+            continue
+        ports = [m.port for m in config.tracker.sensors.values() if m.unit == i]
+        name = f"tracker unit {i} line"
+        try:  # group mode streams ports 0..max together
+            need = check_line_capacity(rate_hz=config.tracker.measurement_rate_hz, n_sensors=max(ports, default=0) + 1,
+                                       fmt=fmt, line_bytes_per_s=bytes_per_s(u.baudrate),
+                                       description=f"{u.port} at {u.baudrate} baud")
+        except ConfigurationError as exc:
+            out.append(CheckResult(name, False, f"{exc} (tracker.measurement_rate_hz, tracker.units[{i}].baudrate)"))
+        else:
+            out.append(CheckResult(name, True, f"{need / 1000:.1f} of {bytes_per_s(u.baudrate) / 1000:.1f} kB/s"))
+    return out
 
 
 def check_tracker_connects(config: Config, *, usb_backend: Any = None, timeout_s: float = 10.0) -> list[CheckResult]:
@@ -236,26 +269,30 @@ def check_socket_dir(config: Config) -> CheckResult:
                                                     f"RuntimeDirectory=bighand-capture makes it")
     if not os.access(d, os.W_OK):
         return CheckResult("control socket", False, f"{d} is not writable by the service user")
-    if _service_answers(config.control.socket):
+    live = _service_answers(config.control.socket)
+    if live is not None:
+        who = f" ({live.describe()})" if isinstance(live, PeerCredentials) else ""
+        stop = f"systemctl stop bighand-capture, or kill {live.pid}" if isinstance(live, PeerCredentials) \
+            else "systemctl stop bighand-capture"
         return CheckResult("control socket", False, f"another service is already running on "
-                                                    f"{config.control.socket}: stop it first "
-                                                    f"(systemctl stop bighand-capture)")
+                                                    f"{config.control.socket}{who}: stop it first ({stop})")
     return CheckResult("control socket", True, str(config.control.socket))
 
 
-def _service_answers(path: Path) -> bool:
-    """True if something accepts connections on the Unix socket ``path`` (a live service, not a stale file)."""
+def _service_answers(path: Path) -> PeerCredentials | bool | None:
+    """Who accepts connections on the Unix socket ``path`` (a live service, not a stale file): its
+    credentials from SO_PEERCRED, True when the kernel gives none, None when nothing answers."""
     if not path.is_socket():
-        return False
+        return None
     probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     probe.settimeout(2.0)
     try:
         probe.connect(str(path))
+        return peer_credentials(probe) or True
     except OSError:  # refused (stale), gone, or not ours to open: the server's own start() decides then
-        return False
+        return None
     finally:
         probe.close()
-    return True
 
 
 def run_checks(config: Config, *, disk_free_bytes: Any = None, usb_backend: Any = None,
@@ -263,8 +300,9 @@ def run_checks(config: Config, *, disk_free_bytes: Any = None, usb_backend: Any 
                ) -> tuple[list[CheckResult], Loaded]:
     """Run every check; raise StartupError if any failed, else return the results and loaded files.
 
-    Real devices: when every configured device is present, the tracker units are also connected to once
-    (``check_tracker_connects``, bounded by ``tracker_connect_timeout_s``; None skips it).
+    Real devices: when every other check passed (camera, files, disk, socket and serial line capacity
+    included), the tracker units are also connected to once (``check_tracker_connects``, bounded by
+    ``tracker_connect_timeout_s``; None skips it): no unit is set streaming by a start that fails anyway.
     ``usb_backend``/``v4l2_os_layer``: see ``check_devices``."""
     loaded = Loaded()
     # The socket first: a second service must not open (and so disturb) the devices a live one is using.
@@ -273,12 +311,13 @@ def run_checks(config: Config, *, disk_free_bytes: Any = None, usb_backend: Any 
         raise StartupError([sock])
     results = [check_hand(config, loaded), check_calibration(config, loaded)]
     results += check_recording_dir(config, disk_free_bytes)
-    devices = check_devices(config, usb_backend=usb_backend, v4l2_os_layer=v4l2_os_layer)
-    results += devices
-    if (config.devices.mode != "mock" and tracker_connect_timeout_s is not None
-            and all(r.ok for r in devices if r.name.startswith("tracker"))):
-        results += check_tracker_connects(config, usb_backend=usb_backend, timeout_s=tracker_connect_timeout_s)
+    results += check_devices(config, usb_backend=usb_backend, v4l2_os_layer=v4l2_os_layer)
+    if config.devices.mode != "mock":
+        results += check_serial_lines(config)
     results.append(sock)
+    if (config.devices.mode != "mock" and tracker_connect_timeout_s is not None
+            and all(r.ok for r in results)):
+        results += check_tracker_connects(config, usb_backend=usb_backend, timeout_s=tracker_connect_timeout_s)
     if not all(r.ok for r in results):
         raise StartupError(results)
     return results, loaded

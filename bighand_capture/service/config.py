@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -148,7 +148,7 @@ class RecordingConfig:
     """Where and how sessions are written."""
 
     directory: Path
-    compression: str = "zstd"
+    compression: str = "lz4"  # chunk compression: the whole service at live load fits 0.25 core with it (FORMAT.md)
     rotate_duration_s: float = 600.0
     rotate_size_mb: float = 4096.0
     min_free_disk_mb: float = 1024.0
@@ -422,8 +422,11 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
     if mode == "real":
         if camera.backend == "v4l2" and not camera.path:
             raise cm.error("path", "required for backend = \"v4l2\" (e.g. /dev/video0)")
-        if camera.backend == "realsense" and not (camera.serial or camera.path):
-            pass  # the first RealSense camera found is used
+        if camera.backend == "realsense" and camera.serial and camera.path:
+            raise cm.error("path", "give path (a librealsense recording to play) or serial (a camera), not both")
+        # neither: the first RealSense camera found is used
+    if camera.backend == "realsense" and camera.path:  # a recording: relative to this file, as every path
+        camera = replace(camera, path=str(cm.path("path", base)))
     cm.finish()
 
     sy = root.table("sync")
@@ -440,7 +443,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
     rc = root.table("recording", required=True)
     recording = RecordingConfig(
         directory=rc.path("directory", base, required=True),
-        compression=rc.string("compression", "zstd", choices=COMPRESSIONS),
+        compression=rc.string("compression", "lz4", choices=COMPRESSIONS),
         rotate_duration_s=rc.number("rotate_duration_s", 600.0, minimum=1.0),
         rotate_size_mb=rc.number("rotate_size_mb", 4096.0, minimum=1.0),
         min_free_disk_mb=rc.number("min_free_disk_mb", 1024.0, minimum=0.0),
@@ -499,3 +502,14 @@ def load_config(path: str | os.PathLike[str]) -> Config:
 def socket_path_from_config(path: str | os.PathLike[str]) -> Path:
     """The control socket named in a config file (for the client commands' ``--config``)."""
     return load_config(path).control.socket
+
+
+def socket_path_for(socket: str | None, config: str | None) -> Path:
+    """Where the client commands find the service: --socket, else --config's control.socket, else
+    $BIGHAND_CAPTURE_SOCKET, else the default (here, not in daemon.py: the clients must stay light)."""
+    if socket:
+        return Path(socket)
+    if config:
+        return load_config(config).control.socket
+    env = os.environ.get("BIGHAND_CAPTURE_SOCKET")
+    return Path(env) if env else DEFAULT_SOCKET_PATH

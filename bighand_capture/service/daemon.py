@@ -30,6 +30,7 @@ from typing import Any
 
 from bighand_capture import __version__
 from bighand_capture.service.config import Config, load_config
+from bighand_capture.service.config import socket_path_for  # noqa: F401 - moved to config.py (light for the clients); kept importable here
 from bighand_capture.service.control import ControlError, ControlServer
 from bighand_capture.service.pipeline import Pipeline
 from bighand_capture.service.sdnotify import SdNotifier
@@ -47,6 +48,45 @@ from bighand_capture.service.status import Thresholds, assess
 log = logging.getLogger(__name__)
 
 COMMANDS = ("status", "record.start", "record.stop", "mark")
+
+
+MARK_MAX_AGE_NS = 60_000_000_000  # a client's key-press time older than this is not a key press of now
+
+
+def _mark_time(value: object) -> int | None:
+    """The client's CLOCK_MONOTONIC time of the key press (``at_ns``), checked: an int of this machine's
+    clock, not in the future, at most a minute old. None when the client sent none (mark at arrival)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SessionError("at_ns", f"expected an integer CLOCK_MONOTONIC time in ns, got {value!r}")
+    now = time.monotonic_ns()
+    if not now - MARK_MAX_AGE_NS <= value <= now:
+        raise SessionError("at_ns", f"{value} is not a CLOCK_MONOTONIC time of this machine within the last "
+                                    f"{MARK_MAX_AGE_NS // 10**9} s (now {now})")
+    return value
+
+
+MAX_HAND_TEXT_CHARS = 32_000  # a hand-shape file is ~2 kB; the control line holds 64 KiB
+
+
+def _hand_from_request(value: object) -> tuple[Any, str] | None:
+    """``record start``'s ``hand`` (a hand-shape file's TOML text): parsed and validated, or None."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip() or len(value) > MAX_HAND_TEXT_CHARS:
+        raise SessionError("hand", f"expected the text of a hand-shape file (at most {MAX_HAND_TEXT_CHARS} "
+                                   f"characters)")
+    import tomllib
+
+    from bighand_capture.hand.shape import HandShape, HandShapeError
+
+    try:
+        return HandShape.from_dict(tomllib.loads(value), source="record start --hand"), value
+    except tomllib.TOMLDecodeError as exc:
+        raise SessionError("hand", f"not valid TOML: {exc}") from None
+    except HandShapeError as exc:
+        raise SessionError("hand", str(exc)) from None
 
 
 class Service:
@@ -88,9 +128,9 @@ class Service:
         cmd = request["cmd"]
         allowed = {"cmd", "id"} | {
             "status": set(),
-            "record.start": {"subject", "session", "mode", "force"},
+            "record.start": {"subject", "session", "mode", "force", "hand"},
             "record.stop": set(),
-            "mark": {"text"},
+            "mark": {"text", "at_ns"},
         }.get(cmd, set())
         if cmd not in COMMANDS:
             raise ControlError("unknown_command", f"{cmd!r} is not one of {', '.join(COMMANDS)}")
@@ -102,24 +142,37 @@ class Service:
                 return self.status()
             if cmd == "record.start":
                 return self.record_start(request.get("subject"), request.get("session"),
-                                         request.get("mode", "schemed"), force=request.get("force", False))
+                                         request.get("mode", "schemed"), force=request.get("force", False),
+                                         hand=request.get("hand"))
             if cmd == "record.stop":
                 try:
                     return self.pipeline.stop_recording("record stop")
                 except RuntimeError as exc:
                     raise ControlError("not_recording", str(exc)) from None
             text = validate_mark(request.get("text"))
+            at = _mark_time(request.get("at_ns"))
             try:
-                t = self.pipeline.mark(text)
+                t = self.pipeline.mark(text, at)
             except RuntimeError as exc:
                 raise ControlError("not_recording", str(exc)) from None
-            return {"time_ns": t, "text": text}
+            sess = self.pipeline.session
+            return {"time_ns": t, "text": text,
+                    "into_recording_s": (t - sess.started_ns) / 1e9 if sess is not None else None,
+                    "session": f"{sess.subject}/{sess.session}" if sess is not None else None}
         except SessionError as exc:
             raise ControlError("bad_request", str(exc)) from None
 
-    def record_start(self, subject: object, session: object, mode: object, *, force: object = False) -> dict[str, Any]:
-        """Validate names and start a session; errors name the bad field. During a clock warm-up the start
-        is refused with how long to wait, unless ``force`` (the take's frames are then timing_unlocked)."""
+    def record_start(self, subject: object, session: object, mode: object, *, force: object = False,
+                     hand: object = None) -> dict[str, Any]:
+        """Validate names and start a session; errors name the bad field.
+
+        During a clock warm-up the start is refused with how long to wait, unless ``force`` (the take's
+        frames are then timing_unlocked). ``hand``: the text of a hand-shape file (``record start --hand
+        FILE`` sends it), used from this recording on (and attached to it) instead of the configured one:
+        switching subjects needs no edit of the service's config. A hand model made for another subject
+        than the recording's is said (a warning in the log, the recording's /log and the answer's
+        ``warnings``).
+        """
         if self.state != "running":
             raise ControlError("not_ready", f"the service is {self.state}")
         if not isinstance(force, bool):
@@ -133,6 +186,10 @@ class Service:
         if directory.exists() and any(directory.glob("*.mcap")):
             raise ControlError("session_exists", f"{subject_s}/{session_s} already has recordings in "
                                                  f"{directory}; choose another --session")
+        new_hand = _hand_from_request(hand)
+        sess = self.pipeline.session
+        if self.pipeline.recorder is not None and sess is not None:  # before any model change: not mid-take
+            raise ControlError("already_recording", f"already recording {sess.subject}/{sess.session}")
         if self.pending_model is not None:
             shape, calibration = self.pending_model
             self.pipeline.processor.set_model(shape, calibration)  # type: ignore[attr-defined]
@@ -141,6 +198,17 @@ class Service:
             self.pending_model = None
             self.pending_files = None
             log.info("recording with the reloaded hand model and calibration")
+        processor: Any = self.pipeline.processor
+        if new_hand is not None:
+            shape, text = new_hand
+            processor.set_model(shape, processor.calibration)
+            self.model_files["hand.toml"] = text.encode()
+            log.info("hand model of subject %s from record start --hand (%s)", shape.subject, shape.source)
+        warnings = []
+        model_subject = getattr(getattr(processor, "shape", None), "subject", None)
+        if model_subject is not None and model_subject.casefold() != subject_s.casefold():
+            warnings.append(f"the hand model is for subject {model_subject!r}, not {subject_s!r}: joints will be "
+                            f"wrong unless that is intended (record start --hand FILE takes the subject's)")
         info = SessionInfo(subject=subject_s, session=session_s, mode=mode_s, directory=directory,
                            started_ns=self.pipeline.clock_ns(), started_wall=time.time())
         try:
@@ -150,7 +218,9 @@ class Service:
         except OSError as exc:
             raise ControlError("io_error", f"cannot open the recording in {directory}: {exc}") from None
         self.notifier.status(f"recording {subject_s}/{session_s}")
-        return info.to_dict()
+        for w in warnings:
+            self.pipeline.event("warning", w)
+        return {**info.to_dict(), "warnings": warnings, "hand_subject": model_subject}
 
     def _refuse_during_warmup(self) -> None:
         """Raise ``warming_up`` naming how long to wait and which clocks, while any clock is not timing-locked.
@@ -175,7 +245,13 @@ class Service:
     def status(self) -> dict[str, Any]:
         """The full status snapshot (see status.py) with alerts."""
         st = self.pipeline.status()
+        now_ns = time.time_ns()
         st["service"] = {
+            # when the snapshot was taken: a script that logs `status --json` lines needs it
+            "time_ns": now_ns,  # CLOCK_REALTIME, ns since the epoch
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now_ns // 10**9))
+            + f".{now_ns // 1000 % 10**6:06d}Z",
+            "monotonic_ns": time.monotonic_ns(),  # the recordings' capture clock
             "state": self.state,
             "version": __version__,
             "pid": os.getpid(),
@@ -352,15 +428,3 @@ class Service:
         finally:
             summary = self.shutdown()
         return summary
-
-
-def socket_path_for(socket: str | None, config: str | None) -> Path:
-    """Where the client commands find the service: --socket, else --config's control.socket, else default."""
-    from bighand_capture.service.config import DEFAULT_SOCKET_PATH
-
-    if socket:
-        return Path(socket)
-    if config:
-        return load_config(config).control.socket
-    env = os.environ.get("BIGHAND_CAPTURE_SOCKET")
-    return Path(env) if env else DEFAULT_SOCKET_PATH

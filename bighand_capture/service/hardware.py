@@ -28,6 +28,7 @@ from bighand_capture.service.devices import (
     DeviceDisconnected,
     DeviceError,
     DeviceNotFound,
+    EndOfSession,
     TrackerChunk,
     TrackerSource,
 )
@@ -326,30 +327,33 @@ class HardwareTrackerSource(TrackerSource):
 
 def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) -> list[Any]:
     """The driver's ``UnitSpec`` of every configured unit (``usb_backend``: see HardwareTrackerSource)."""
-    from drivers.trakstar.serial_transport import SerialTransport
+    from bighand_capture.service.conventions import pinned_conventions
+    from drivers.trakstar.serial_transport import SerialTransport, bytes_per_s
     from drivers.trakstar.tracker import UnitSpec
+    from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
     from drivers.trakstar.unit import UnitConfig
     from drivers.trakstar.usb_transport import UsbTransport
-
-    from bighand_capture.service.conventions import pinned_conventions
-    from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
 
     cfg = config
     pinned_q, pinned_m = pinned_conventions(cfg)
     specs = []
     for i, u in enumerate(cfg.tracker.units):
         ports = tuple(sorted(m.port for m in cfg.tracker.sensors.values() if m.unit == i))
+        line_bytes_per_s = None  # USB: no limit the unit could exceed
         if u.transport == "usb":
             def opener(serial: str | None = u.serial) -> Any:
                 return UsbTransport.open(serial_number=serial, backend=usb_backend)
         else:
             def opener(port: str | None = u.port, baud: int = u.baudrate) -> Any:
                 return SerialTransport(port or "", baud)
+            # as drivers.trakstar.tracker.serial_unit_spec: the unit control refuses a stream the line cannot carry
+            line_bytes_per_s = bytes_per_s(u.baudrate)
         unit_config = UnitConfig(rate_hz=cfg.tracker.measurement_rate_hz, fmt=fmt, ports=ports,
                                  quaternion_convention=pinned_q or DEFAULT_QUATERNION_CONVENTION,
                                  matrix_convention=pinned_m or DEFAULT_MATRIX_CONVENTION)
-        specs.append(UnitSpec(open_transport=opener, name=f"unit{i}", config=unit_config,
-                              selftest=cfg.tracker.selftest, selftest_stream_s=cfg.tracker.selftest_stream_s,
+        specs.append(UnitSpec(open_transport=opener, name=f"unit{i}", line_bytes_per_s=line_bytes_per_s,
+                              config=unit_config, selftest=cfg.tracker.selftest,
+                              selftest_stream_s=cfg.tracker.selftest_stream_s,
                               auto_quaternion=pinned_q is None, auto_matrix=pinned_m is None))
     return specs
 
@@ -379,7 +383,9 @@ class HardwareDepthSource(DepthSource):
             else:
                 from drivers.depth.realsense import RealSenseReader
 
-                self._reader = RealSenseReader(cam.serial, width=cam.width, height=cam.height, fps=cam.fps)
+                # path: a .bag/.db3 recording played at its own pace, as a camera would deliver it
+                self._reader = RealSenseReader(cam.path or cam.serial, width=cam.width, height=cam.height,
+                                               fps=cam.fps, real_time=cam.path is not None)
             self._reader.open()
             self._reader.start()
         except (E.NoSuchDeviceError, E.DevicePermissionError, E.RealSenseUnavailableError) as exc:
@@ -394,6 +400,11 @@ class HardwareDepthSource(DepthSource):
             return self._reader.read(timeout_s)
         except E.DeviceUnpluggedError as exc:
             raise DeviceDisconnected(f"camera: {exc}") from exc
+        except E.EndOfStream:  # a played recording is over: the camera ends (state "ended"), not failed
+            n = self._reader.stats.frames
+            log.warning("camera: %s played to its end (%d frames); restart the service to play it again",
+                        self.config.camera.path, n)
+            raise EndOfSession(f"camera: {self.config.camera.path} played to its end ({n} frames)") from None
 
     def close(self) -> None:
         if self._reader is not None:

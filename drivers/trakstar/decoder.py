@@ -561,6 +561,8 @@ class RecordDecoder:
 
     ``quaternion_convention`` / ``matrix_convention``: how the unit's orientation words relate to Rot
     (module docstring); every record leaves in the canonical form whatever the wire's.
+    ``strict_addresses=False`` takes any configured group address, skipping ports or not (to find which
+    ports a capture holds); by default an address that skips ports with no byte lost is corrupt.
     """
 
     def __init__(
@@ -574,6 +576,7 @@ class RecordDecoder:
         button: bool = False,
         quaternion_convention: QuaternionConvention = DEFAULT_QUATERNION_CONVENTION,
         matrix_convention: MatrixConvention = DEFAULT_MATRIX_CONVENTION,
+        strict_addresses: bool = True,
     ) -> None:
         if not isinstance(fmt, RecordFormat):
             raise TypeError(f"fmt must be a RecordFormat, got {fmt!r}")
@@ -596,6 +599,7 @@ class RecordDecoder:
         self._row_pattern = b"\x01" + b"\x00" * (self._size - 1)
         self._struct = struct.Struct("<" + "H" * layout.words + ("B" if button else "") + ("B" if group_mode else ""))
         self._pos_table = _scaled_table(_position_scale_mm(range_in)) if layout.position is not None else None
+        self.strict_addresses = strict_addresses  # False: any configured address is taken (port discovery)
         self.quaternion_convention = QuaternionConvention(quaternion_convention)
         self.matrix_convention = MatrixConvention(matrix_convention)
         self._orient = _make_orientation_decoder(layout, self.quaternion_convention, self.matrix_convention)
@@ -934,7 +938,7 @@ class RecordDecoder:
             if group:
                 gi = nxt + ((slot - nxt) % nports)
                 if gi != nxt and self._started:
-                    if not lost:
+                    if not lost and self.strict_addresses:
                         # the address skips ports with no byte lost before it: the address byte itself is
                         # corrupt (a serial line has no CRC), not a record lost: an impossible value
                         self.invalid_records += 1

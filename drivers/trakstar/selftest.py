@@ -29,7 +29,7 @@ from drivers.trakstar.decoder import matrix_from_angles_deg, quaternion_from_ang
 from drivers.trakstar.errors import TrakstarError
 from drivers.trakstar.transport import TransportTimeout
 from drivers.trakstar.types import MatrixConvention, QuaternionConvention, RecordFormat, TrackerRecord
-from drivers.trakstar.unit import TrakstarUnit, UnitConfig
+from drivers.trakstar.unit import ConfigurationError, TrakstarUnit, UnitConfig
 
 __all__ = ["SelfTestReport", "SensorCheck", "StreamCheck", "run_selftest"]
 
@@ -295,7 +295,11 @@ def run_selftest(unit: TrakstarUnit, *, rate_hz: float = 240.0, stream_s: float 
     report.matrix_convention = _verdict([s.matrix for s in report.sensors], "MATRIX", report)
     report.quaternion_convention = _verdict([s.quaternion for s in report.sensors], "QUATERNION", report)
     try:
-        stream = _measure_stream(unit, UnitConfig(rate_hz=rate_hz, ports=ports, mode="stream"), stream_s)
+        stream = _measure_stream(unit, UnitConfig(rate_hz=rate_hz, ports=ports, mode="stream",
+                                                  fmt=RecordFormat.POSITION_ANGLES), stream_s)
+    except ConfigurationError as exc:  # refused before a byte was sent (the line cannot carry it): not a fallback
+        report.problems.append(f"the stream cannot be set up: {exc}")
+        return report
     except TrakstarError as exc:
         stream = StreamCheck("group-stream", 0.0, {}, 0, 0, False, note=str(exc))
     report.streams.append(stream)

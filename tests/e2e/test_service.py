@@ -85,6 +85,26 @@ def test_record_mark_stop_inspect_and_replay(service_built, tmp_path: Path) -> N
     res = replay_recording(path, out)
     assert res.frames == frames
     assert annotations(out) == annotations(path)
+    # the replayed file is as complete as the recorded one: it replays again, to the same annotations
+    rec, rep = RecordingReader(path), RecordingReader(out)
+    rec.load_head()
+    rep.load_head()
+    assert rep.attachments["config.toml"] == rec.attachments["config.toml"]
+    assert set(rec.attachments) <= set(rep.attachments)
+    recorded, replayed = rec.metadata["session"], rep.metadata["session"]
+    own = ("config.replay.", "first_file")  # what replay adds, and the name of the file itself
+    assert {k: v for k, v in replayed.items() if not k.startswith(own)} == {
+        k: v for k, v in recorded.items() if not k.startswith(own)}
+    assert replayed["config.replay.source"] == str(path)
+    again = tmp_path / "replayed-again.mcap"
+    assert replay_recording(out, again).frames == frames  # no --config needed
+    assert annotations(again) == annotations(path)
+    # an override is what the output ran with: replaying it again keeps it
+    interp = tmp_path / "interpolated.mcap"
+    replay_recording(path, interp, sync_mode="interpolate")
+    assert annotations(interp) != annotations(path)
+    replay_recording(interp, tmp_path / "interpolated-again.mcap")
+    assert annotations(tmp_path / "interpolated-again.mcap") == annotations(interp)
 
 
 def test_control_errors_leave_the_service_running(service_built) -> None:
@@ -233,3 +253,28 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     assert res.status["timing"]["preroll_s"] > 0
     assert all(s["resets"] == 0 for s in res.status["timing"]["streams"] if s["name"].startswith("tracker"))
     assert report["channels"][S.TOPIC_CLOCK_PREROLL] == inspect_recording([out])["channels"][S.TOPIC_CLOCK_PREROLL] == 1
+
+
+def test_every_log_record_at_info_and_above_goes_to_the_recordings_log(service_built) -> None:
+    """Foxglove's Log panel shows the take's story: warnings and errors of the service and the drivers,
+    not only "recording started"; DEBUG stays out, and nothing is written twice."""
+    import logging
+
+    built = service_built()
+    sock = built.service.config.control.socket
+    with ControlClient(sock) as c:
+        c.call("record.start", subject="s01", session="logs")
+        logging.getLogger("bighand_capture.service.test").warning("sensor S3 saturated for 2 s")
+        logging.getLogger("drivers.trakstar.test").error("unit 1: reconnected after 0.4 s")
+        logging.getLogger("bighand_capture.service.test").debug("a debug line")
+        logging.getLogger("someone.else").warning("not ours")
+        stopped = c.call("record.stop")
+    logging.getLogger("bighand_capture.service.test").warning("after the take")
+    logs = [(m.level, m.name, m.message)
+            for _, _, m, _ in RecordingReader(Path(stopped["files"][0])).iter_messages([S.TOPIC_LOG])]
+    texts = [text for _, _, text in logs]
+    assert texts.count("recording started: s01/logs (schemed)") == 1
+    assert (3, "bighand_capture.service.test", "sensor S3 saturated for 2 s") in logs  # foxglove.Log WARNING
+    assert (4, "drivers.trakstar.test", "unit 1: reconnected after 0.4 s") in logs  # ERROR
+    assert "a debug line" not in texts and "not ours" not in texts and "after the take" not in texts
+    assert not any("depth codec" in t for t in texts)  # INFO noise of every take, gone
