@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from bighand_capture.cli.errors import CliError, UsageError
-from bighand_capture.hand.ik import HandIK, describe_flags
+from bighand_capture.hand.ik import HandIK, IKFlags, describe_flags
 from bighand_capture.hand.kinematics import forward_kinematics
 from bighand_capture.hand.names import FINGERS, JOINT_NAMES, N_DOF
 from bighand_capture.hand.shape import (
@@ -121,7 +121,12 @@ def _write(path: Path, text: str, force: bool) -> None:
 
 
 def self_test(shape: HandShape) -> dict[str, Any]:
-    """Pose the shape in a few known poses, run the IK, report the largest joint and dof errors."""
+    """Pose the shape in a few known poses, run the IK, report the largest joint and dof errors.
+
+    AMBIGUOUS (a slightly bent PIP's mirror solution is anatomically possible) is a property of the sensor
+    set-up, not of the shape: counted apart (``ambiguous_pips``), not a failure; the joint error shows
+    whether the IK chose the right solution.
+    """
     rng = np.random.default_rng(0)
     n = 64
     dof = np.zeros((n, N_DOF))
@@ -132,9 +137,11 @@ def self_test(shape: HandShape) -> dict[str, Any]:
     dof[:, 6:] = fa.reshape(n, 25)
     fk = forward_kinematics(shape, dof)
     res = HandIK(shape).solve_batch(fk.sensor_positions_mm, fk.sensor_quaternions_wxyz)
-    flagged = sorted({t for f in res.joint_flags.ravel() if f for t in describe_flags(int(f))})
+    amb = int(IKFlags.AMBIGUOUS)
+    flagged = sorted({t for f in res.joint_flags.ravel().tolist() if f & ~amb for t in describe_flags(f & ~amb)})
     return {
         "poses": n,
+        "ambiguous_pips": int(np.count_nonzero(res.joint_flags & amb)),
         "max_joint_error_mm": float(np.nanmax(np.abs(res.joints_mm - fk.joints_mm))),
         "max_dof_error": float(np.nanmax(np.abs(res.dof - dof))),
         "flags": flagged,

@@ -40,6 +40,7 @@ TOO_CLOSE = 0x10
 SIDE_CONFLICT = 0x20
 GIMBAL = 0x80
 NOT_COMPUTED = 0x100
+AMBIGUOUS = 0x200
 _TANGENT_MM = 1e-10
 _NAN = float("nan")
 _DEG = 180.0 / math.pi
@@ -50,7 +51,7 @@ _INVALID_NC = SENSOR_INVALID | NOT_COMPUTED
 class ScalarIK:
     """Constants of one shape as Python floats (precomputed once), and the per-frame solve."""
 
-    def __init__(self, sf: ShapeFrames, options: IKOptions) -> None:
+    def __init__(self, sf: ShapeFrames, options: IKOptions, flexion_limits_deg: np.ndarray) -> None:
         self.mirror = float(sf.mirror)
         self.wrist = tuple(float(x) for x in sf.wrist_s6)
         self.hand_cols = tuple(tuple(float(sf.hand_in_s6[m, k]) for m in range(3)) for k in range(3))
@@ -59,6 +60,9 @@ class ScalarIK:
         self.collinear_tol = float(options.collinear_tol_mm)
         self.reach_tol = float(options.reach_tol_mm)
         self.qtol = float(options.quat_norm_tol)
+        self.prior = options.pip_choice == "prior"
+        self.margin = float(options.prior_margin_deg)
+        self.amb_tol = float(options.ambiguity_tol_mm)
 
         def vec(a: np.ndarray) -> tuple[float, float, float]:
             return (float(a[0]), float(a[1]), float(a[2]))
@@ -71,23 +75,30 @@ class ScalarIK:
              tuple(tuple(float(sf.rest_in_hand[f, m, k]) for m in range(3)) for k in range(3)))
             for f in range(5)
         )  # fmt: skip
-        # the same constants as arrays for the kernel
-        self._fc = np.array([[*fc[0], *fc[1], *fc[2], *fc[3], *fc[4:9], *(c for row in fc[9] for c in row)]
-                             for fc in self.fingers], dtype=np.float64)  # fmt: skip
-        assert self._fc.shape == (5, 26)
+        # the same constants as arrays for the kernel, then the prior's flexion limits (MCP, PIP, DIP lo/hi, deg)
+        self._fc = np.array([[*fc[0], *fc[1], *fc[2], *fc[3], *fc[4:9], *(c for row in fc[9] for c in row),
+                              *np.asarray(flexion_limits_deg, dtype=np.float64)[f]]
+                             for f, fc in enumerate(self.fingers)], dtype=np.float64)  # fmt: skip
+        assert self._fc.shape == (5, 32)
         self._pc = np.array([*self.wrist, *(c for col in self.hand_cols for c in col)], dtype=np.float64)
         self._nan63 = np.full(63, _NAN)
         self._nan31 = np.full(31, _NAN)
         self._nan5 = np.full(5, _NAN)
+        self._no_cs = np.full((5, 2), _NAN)  # continuity buffer when none is used (the kernel leaves it alone)
         self._all_given = np.ones(6, dtype=np.bool_)
         # warm-up: compile (or load from numba's cache) now, not on the first live frame
         self._kernel = _compiled_kernel()
         self.solve(np.zeros((6, 3)), np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (6, 1)), None)
 
+    def kernel_options(self) -> tuple[bool, float, float, float, bool, float, float]:
+        """The option arguments of the kernel, in its order (tdm .. atol)."""
+        return (self.tdm, self.collinear_tol, self.reach_tol, self.qtol, self.prior, self.margin, self.amb_tol)
+
     def solve(
-        self, pos: np.ndarray, quat: np.ndarray, valid: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One frame -> (joints (21,3), dof (31,), joint_flags (21,), dof_flags (31,), reach_excess (5,)).
+        self, pos: np.ndarray, quat: np.ndarray, valid: np.ndarray | None, continuity: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One frame -> (joints (21,3), dof (31,), joint_flags (21,), dof_flags (31,), reach_excess (5,),
+        pip_ambiguity_mm (5,)). ``continuity``: a (5, 2) float64 PipContinuity buffer, updated in place.
 
         The numba kernel does all but the last step; ``math.hypot`` and ``math.atan2`` of the finger and wrist
         angles stay in Python (CPython's hypot is its own algorithm, not libm's, and atan2's special cases
@@ -97,14 +108,17 @@ class ScalarIK:
         J = self._nan63.copy()
         dof = self._nan31.copy()
         ex = self._nan5.copy()
+        amb = self._nan5.copy()
         jf = np.zeros(21, dtype=np.uint32)
         df = np.zeros(31, dtype=np.uint32)
         a = np.empty((5, 10))
         qs = np.empty((6, 4))
         given = self._all_given if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
+        cs = self._no_cs if continuity is None else continuity
         palm_ok = self._kernel(np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(quat, dtype=np.float64),
                           given, self._fc, self._pc, self.tdm, self.collinear_tol, self.reach_tol, self.qtol,
-                          J, jf, dof, df, ex, a, qs)  # fmt: skip
+                          self.prior, self.margin, self.amb_tol, cs, continuity is not None,
+                          J, jf, dof, df, ex, a, qs, amb)  # fmt: skip
         ang = [_NAN] * 25
         atan2 = math.atan2
         mirror = self.mirror
@@ -133,7 +147,7 @@ class ScalarIK:
         dof[6:] = ang
         if palm_ok:
             dof[3:6] = _rotvec_deg(_qmul(tuple(qs[5].tolist()), self.qh))
-        return J.reshape(21, 3), dof, jf, df, ex
+        return J.reshape(21, 3), dof, jf, df, ex, amb
 
 
 @functools.cache
@@ -151,14 +165,17 @@ def _compiled_kernel():  # type: ignore[no-untyped-def]
     return njit_cached(nogil=True, fastmath=False, error_model="python")(_kernel_source)
 
 
-def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, EX, A, QS):  # pragma: no cover (compiled)
+def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, prior, margin, atol, CS, use_cs,  # pragma: no cover (compiled)
+                   J, jf, dof, df, EX, A, QS, AMB):
     """The flat per-frame solve (compiled by ``_compiled_kernel``; as plain Python when numba's JIT is off).
 
-    Inputs: P (6, 3), Q (6, 4), given (6,) bool, per-finger constants FC (5, 26), palm constants PC (12,),
-    options. Outputs (filled here; J, dof, EX pre-filled with NaN, jf, df with 0): flat joints J (63,),
-    joint flags jf (21,), dof (31,) (wrist position only), dof flags df (31,) (without GIMBAL), reach
-    excess EX (5,), per finger A (5, 10) the inputs of the five angles (yb0..2, xr0..2, PIP and DIP atan2
-    arguments), normalised quaternions QS (6, 4). Returns whether the palm sensor is usable.
+    Inputs: P (6, 3), Q (6, 4), given (6,) bool, per-finger constants FC (5, 32) (the last 6: the prior's
+    flexion limits), palm constants PC (12,), options, the continuity state CS (5, 2) (read and updated
+    when use_cs). Outputs (filled here; J, dof, EX, AMB pre-filled with NaN, jf, df with 0): flat joints
+    J (63,), joint flags jf (21,), dof (31,) (wrist position only), dof flags df (31,) (without GIMBAL),
+    reach excess EX (5,), per finger A (5, 10) the inputs of the five angles (yb0..2, xr0..2, PIP and DIP
+    atan2 arguments), normalised quaternions QS (6, 4), PIP ambiguity AMB (5,) mm. Returns whether the
+    palm sensor is usable. The choice between the two PIP solutions mirrors ik._candidates_in_limits.
     """
     # every name below is bound on all paths (numba types them once); the values are reassigned before use
     a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = t0 = t1 = t2 = 0.0
@@ -199,6 +216,10 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, E
         hy0, hy1, hy2 = a0 * d0 + a1 * d1 + a2 * d2, a3 * d0 + a4 * d1 + a5 * d2, a6 * d0 + a7 * d1 + a8 * d2
         hz0, hz1, hz2 = a0 * e0 + a1 * e1 + a2 * e2, a3 * e0 + a4 * e1 + a5 * e2, a6 * e0 + a7 * e1 + a8 * e2
     for f in range(5):
+        cs1 = cs2 = _NAN
+        if use_cs:  # this finger's history; forgotten unless its PIP is computed below
+            cs1, cs2 = CS[f, 0], CS[f, 1]
+            CS[f, 0] = CS[f, 1] = _NAN
         b1, b2, r, l1, l2 = FC[f, 12], FC[f, 13], FC[f, 14], FC[f, 15], FC[f, 16]
         ip = 6 + 3 * f  # PIP joint index (DIP ip + 1, TIP ip + 2)
         jp = 3 * ip  # its x in the flat joint list
@@ -247,6 +268,7 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, E
         t_off = math.sqrt(cc0 * cc0 + cc1 * cc1 + cc2 * cc2) / (d_md if d_md > 1e-9 else 1.0)
         collinear = t_off < ctol
         geo = 0
+        conflict = False
         if tdm:
             n = math.sqrt(cc0 * cc0 + cc1 * cc1 + cc2 * cc2)
             if not n > 1e-12:  # also NaN
@@ -259,6 +281,9 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, E
                 ax0, ax1, ax2 = xt0, xt1, xt2
                 if xt0 * xs0 + xt1 * xs1 + xt2 * xs2 < 0.0:
                     geo = SIDE_CONFLICT
+                    conflict = True
+                    if prior:  # the normal oriented as the flexion axis: +w is the flexed side
+                        ax0, ax1, ax2 = -xt0, -xt1, -xt2
         else:
             ax0, ax1, ax2 = xs0, xs1, xs2
         h_m = (m0 - dp0) * ax0 + (m1 - dp1) * ax1 + (m2 - dp2) * ax2
@@ -283,10 +308,66 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, E
             else:
                 h_sq = (b1p + b2 - d) * (d + b2 - b1p) * (d + b1p - b2) * (d + b1p + b2) / (4.0 * dd * dd)
                 hh = math.sqrt(h_sq) if h_sq > 0.0 else 0.0  # max(0.0, h_sq)
+        w0, w1, w2 = u1 * ax2 - u2 * ax1, u2 * ax0 - u0 * ax2, u0 * ax1 - u1 * ax0
+
+        # -- the two solutions mi + aa u +- hh w (ik._candidates_in_limits): anatomy, continuity, the rule --
+        r6, r7, r8 = FC[f, 23], FC[f, 24], FC[f, 25]
+        bu0 = hx0 * r6 + hy0 * r7 + hz0 * r8
+        bu1 = hx1 * r6 + hy1 * r7 + hz1 * r8
+        bu2 = hx2 * r6 + hy2 * r7 + hz2 * r8
+        sw = -1.0 if conflict and not prior else 1.0  # side_rule keeps the T-D-M orientation: +w extended
+        alpha = math.atan2(hh, aa)
+        beta = math.atan2(hh, d - aa)
+        pip_deg = (alpha + beta) * _DEG
+        psi = math.atan2(-(sw * (v10 * w0 + v11 * w1 + v12 * w2)), v10 * u0 + v11 * u1 + v12 * u2)
+        g0 = psi - beta
+        if g0 > math.pi:
+            g0 -= 2.0 * math.pi
+        elif g0 <= -math.pi:
+            g0 += 2.0 * math.pi
+        dip_f = g0 * _DEG
+        g0 = psi + beta
+        if g0 > math.pi:
+            g0 -= 2.0 * math.pi
+        elif g0 <= -math.pi:
+            g0 += 2.0 * math.pi
+        dip_e = g0 * _DEG
+        bq = aa * (bu0 * u0 + bu1 * u1 + bu2 * u2) - h_m * (bu0 * ax0 + bu1 * ax1 + bu2 * ax2)
+        side = hh * (sw * (bu0 * w0 + bu1 * w1 + bu2 * w2))
+        g0 = (bq + side) / b1
+        mcp_f = math.asin(-1.0 if g0 < -1.0 else (1.0 if g0 > 1.0 else g0)) * _DEG
+        g0 = (bq - side) / b1
+        mcp_e = math.asin(-1.0 if g0 < -1.0 else (1.0 if g0 > 1.0 else g0)) * _DEG
+        lm0, lm1, lp0, lp1, ld0, ld1 = FC[f, 26], FC[f, 27], FC[f, 28], FC[f, 29], FC[f, 30], FC[f, 31]
+        flex_in = lm0 <= mcp_f <= lm1 and lp0 <= pip_deg <= lp1 and ld0 <= dip_f <= ld1
+        ext_in = lm0 <= mcp_e <= lm1 and lp0 <= -pip_deg <= lp1 and ld0 <= dip_e <= ld1
+        flex_ok = (lm0 - margin <= mcp_f <= lm1 + margin and lp0 - margin <= pip_deg <= lp1 + margin
+                   and ld0 - margin <= dip_f <= ld1 + margin)  # fmt: skip
+        ext_ok = (lm0 - margin <= mcp_e <= lm1 + margin and lp0 - margin <= -pip_deg <= lp1 + margin
+                  and ld0 - margin <= dip_e <= ld1 + margin)  # fmt: skip
+        ext = conflict  # the plane's rule: paper rule (4) in the T-D-M plane, the flexed side in the sensor's
+        if prior:
+            pred = _NAN
+            if cs1 == cs1:  # continuity: the flexion extrapolated from the last two frames
+                pred = 2.0 * cs1 - cs2 if cs2 == cs2 else cs1
+            if flex_ok != ext_ok:  # one is anatomically impossible
+                ext = ext_ok
+            elif pred < 0.0 or pred > 0.0:
+                ext = pred < 0.0
+            elif flex_in != ext_in:  # one within the limits, the other only within the widened ones
+                ext = ext_in
+        amb = 2.0 * hh if ((flex_ok if ext else ext_ok) or not (ext_ok if ext else flex_ok)) else 0.0
         if too_close:
             geo |= TOO_CLOSE | NOT_COMPUTED
         elif excess > rtol:
             geo |= NOT_COMPUTED
+        if not geo & NOT_COMPUTED:
+            AMB[f] = amb
+            if amb > atol:
+                geo |= AMBIGUOUS
+            if use_cs:
+                CS[f, 0] = -pip_deg if ext else pip_deg
+                CS[f, 1] = cs1
         jpip = jf[ip] | geo
         jf[ip] = jpip
         EX[f] = excess if excess > 0.0 else 0.0  # noqa: FURB136  = max(0.0, excess) incl. NaN -> 0.0
@@ -294,24 +375,20 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, J, jf, dof, df, E
         df[base] = df[base + 1] = df[base + 2] = df[base + 3] = df[base + 4] = chain
         if chain & NOT_COMPUTED:
             continue
-        w0, w1, w2 = u1 * ax2 - u2 * ax1, u2 * ax0 - u0 * ax2, u0 * ax1 - u1 * ax0
-        pp0 = mi0 + aa * u0 + hh * w0
-        pp1 = mi1 + aa * u1 + hh * w1
-        pp2 = mi2 + aa * u2 + hh * w2
+        hs_ = -hh if prior and ext else hh
+        pp0 = mi0 + aa * u0 + hs_ * w0
+        pp1 = mi1 + aa * u1 + hs_ * w1
+        pp2 = mi2 + aa * u2 + hs_ * w2
         J[jp], J[jp + 1], J[jp + 2] = pp0, pp1, pp2
 
         # -- finger angles (was _angles) --
         r0, r1, r2, r3, r4, r5 = FC[f, 17], FC[f, 18], FC[f, 19], FC[f, 20], FC[f, 21], FC[f, 22]
-        r6, r7, r8 = FC[f, 23], FC[f, 24], FC[f, 25]
         bs0 = hx0 * r0 + hy0 * r1 + hz0 * r2
         bs1 = hx1 * r0 + hy1 * r1 + hz1 * r2
         bs2 = hx2 * r0 + hy2 * r1 + hz2 * r2
         bt0 = hx0 * r3 + hy0 * r4 + hz0 * r5
         bt1 = hx1 * r3 + hy1 * r4 + hz1 * r5
         bt2 = hx2 * r3 + hy2 * r4 + hz2 * r5
-        bu0 = hx0 * r6 + hy0 * r7 + hz0 * r8
-        bu1 = hx1 * r6 + hy1 * r7 + hz1 * r8
-        bu2 = hx2 * r6 + hy2 * r7 + hz2 * r8
         g0, g1, g2 = pp0 - m0, pp1 - m1, pp2 - m2
         n = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
         if not n > 1e-12:

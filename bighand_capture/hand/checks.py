@@ -8,8 +8,8 @@
   visible surface: residual = z_joint - z_measured >= 0 is consistent (joints are up to a finger radius
   behind the skin, more when occluded); a joint clearly *in front of* the measured surface
   (residual < -tolerance) means the annotation or the calibration is off.
-- ``check_angle_limits``: the 31 dof against anatomical ranges (approximate static limits from the
-  hand-tracking literature, e.g. Lin, Wu & Huang 2000; Cobos et al. 2008), configurable.
+- ``check_angle_limits``: the 31 dof against anatomical ranges (limits.py: approximate static limits from
+  the hand-tracking literature, e.g. Lin, Wu & Huang 2000; Cobos et al. 2008), configurable.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ import numpy as np
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.calibration.intrinsics import Intrinsics
 from bighand_capture.calibration.pnp import project_points
-from bighand_capture.hand.names import DOF_NAMES, FINGER_DOF, FINGERS, N_DOF, N_JOINTS, dof_index
+from bighand_capture.hand.limits import ANATOMICAL_LIMITS_DEG, limits_arrays
+from bighand_capture.hand.names import DOF_NAMES, N_DOF, N_JOINTS
 
 
 def joints_to_camera(joints_mm: np.ndarray, calibration: Calibration) -> np.ndarray:
@@ -134,40 +135,7 @@ def depth_consistency(
 
 
 # ---------------------------------------------------------------------------------------------------
-# anatomical limits
-
-_FINGER_LIMITS_DEG: dict[str, tuple[float, float]] = {
-    "mcp_twist": (-25.0, 25.0),
-    "mcp_flexion": (-45.0, 100.0),
-    "mcp_abduction": (-35.0, 35.0),
-    "pip_flexion": (-10.0, 125.0),
-    "dip_flexion": (-30.0, 100.0),
-}
-_THUMB_LIMITS_DEG: dict[str, tuple[float, float]] = {
-    "mcp_twist": (-60.0, 60.0),
-    "mcp_flexion": (-50.0, 90.0),
-    "mcp_abduction": (-60.0, 70.0),
-    "pip_flexion": (-30.0, 100.0),
-    "dip_flexion": (-35.0, 100.0),
-}
-
-#: {finger: {dof: (min_deg, max_deg)}} used by ``check_angle_limits`` by default.
-ANATOMICAL_LIMITS_DEG: dict[str, dict[str, tuple[float, float]]] = {
-    f: dict(_THUMB_LIMITS_DEG if f == "thumb" else _FINGER_LIMITS_DEG) for f in FINGERS
-}
-
-
-def limits_arrays(limits: Mapping[str, Mapping[str, tuple[float, float]]] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) (31,) arrays for the dof vector; global dof are unbounded (-inf, inf)."""
-    table = ANATOMICAL_LIMITS_DEG if limits is None else limits
-    lo = np.full(N_DOF, -np.inf)
-    hi = np.full(N_DOF, np.inf)
-    for f, finger in enumerate(FINGERS):
-        for k, name in enumerate(FINGER_DOF):
-            if finger in table and name in table[finger]:
-                lo[dof_index(f, k)], hi[dof_index(f, k)] = table[finger][name]
-    return lo, hi
-
+# anatomical limits (the tables live in limits.py; ANATOMICAL_LIMITS_DEG and limits_arrays re-exported here)
 
 def check_angle_limits(
     dof: np.ndarray, limits: Mapping[str, Mapping[str, tuple[float, float]]] | None = None
@@ -219,3 +187,18 @@ def check_frame(
     uv = project_joints(cam, calibration.intrinsics)
     dc = depth_consistency(cam, depth, depth_scale_m, calibration.intrinsics, tolerance_mm=tolerance_mm, uv_px=uv)
     return FrameCheck(cam, uv, dc, check_angle_limits(dof, limits))
+
+
+__all__ = [
+    "ANATOMICAL_LIMITS_DEG",
+    "DepthCheck",
+    "DepthConsistency",
+    "FrameCheck",
+    "check_angle_limits",
+    "check_frame",
+    "depth_consistency",
+    "describe_limit_violations",
+    "joints_to_camera",
+    "limits_arrays",
+    "project_joints",
+]

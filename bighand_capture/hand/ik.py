@@ -3,21 +3,40 @@
 - Wrist and MCPs: the palm sensor S6's pose applied to the shape.
 - TIP = L(S) + l1 V1 + r V2, DIP = L(S) - l2 V1 + r V2 from each nail sensor (V1, V2 mapped to the
   tracker frame by the sensor's rotation).
-- PIP: in the plane of T, D, M the point with |P - D| and |P - M| the bone lengths, on the other side of
-  line MD from T (circle-circle intersection). When T, D, M are collinear (a straight finger, a common
-  pose) that plane is undefined and the nail sensor's plane (through D, spanned by V1 and V2) is used,
-  flagged COLLINEAR. ``pip_plane="sensor"`` always uses the sensor's plane (an option beyond the paper:
-  no collinear case, follows a hyperextended DIP; the same answer on noise-free data, and the same
-  accuracy under trakSTAR noise in bench/ik.py).
+- PIP: in the plane of T, D, M the point with |P - D| and |P - M| the bone lengths (circle-circle
+  intersection). When T, D, M are collinear (a straight finger, a common pose) that plane is undefined
+  and the nail sensor's plane (through D, spanned by V1 and V2) is used, flagged COLLINEAR.
+  ``pip_plane="sensor"`` always uses the sensor's plane (an option beyond the paper: no collinear case).
+- Which of the two intersections: both fit the sensors equally (mirror images about line MD; the DIP,
+  TIP and MCP do not move, the PIP and MCP/PIP/DIP flexion do). The paper's rule (4) puts P on the other
+  side of MD from T; right for a flexed PIP unless the DIP is hyperextended past the middle bone's angle,
+  wrong for a hyperextended PIP unless the DIP is nearly straight (PIP -5 deg, DIP +20 deg: 3 mm off).
+  ``pip_choice="prior"`` (default) chooses by anatomy and continuity: a solution whose MCP/PIP/DIP
+  flexion lies outside the anatomical limits (limits.py) widened by ``prior_margin_deg`` is impossible
+  and loses; between two possible ones the caller's ``PipContinuity`` decides (live path: the side of the
+  PIP flexion extrapolated from the previous two frames: the subject's own motion outranks population
+  limits), else the one within the unwidened limits, else the plane's own rule (T-D-M plane: the
+  paper's rule; sensor plane: the flexed side).
+  ``pip_choice="side_rule"`` is the previous versions' choice (paper rule in the T-D-M plane, flexed side
+  in the sensor's plane and in the collinear fallback), kept for comparison (bench/ik_ambiguity.py).
+  So on noise-free data the two planes agree only where no choice is needed; with ``side_rule`` the
+  sensor plane recovers a flexed PIP with a hyperextended DIP, the T-D-M plane a hyperextended PIP with
+  a straight DIP, neither a hyperextended PIP with a flexed DIP.
+- Ambiguity is always reported, whatever the rule: ``pip_ambiguity_mm`` (per finger) is the distance
+  from the reported PIP to the other solution when that one is anatomically possible (within the limits
+  widened by ``prior_margin_deg``), 0 when it is not (or the finger is straight), and the PIP carries
+  AMBIGUOUS when it exceeds ``ambiguity_tol_mm``. Hence on noise-free hands within the widened limits
+  every joint more than ``ambiguity_tol_mm`` from the truth is flagged (tests/hand/test_hand_ik_ambiguity.py).
 - Degenerate geometry never yields a silent guess: every joint carries ``IKFlags`` bits with a reason
   (``describe_flags``); a joint that cannot be computed is NaN with ``NOT_COMPUTED``.
 
 ``HandIK.solve_batch`` is the vectorised path (numpy over frames in chunks of 8192, for
-replay/re-annotation);
+replay/re-annotation; no continuity);
 ``HandIK.solve`` is the per-frame path for the live service: the same algorithm as one numba kernel plus
 the angles on Python floats (_scalar.py; ~30 us per frame), because numpy's per-call overhead dominates a
 batch of one. Tests check both agree (joints to 1e-9 mm, identical flags) on random and on degenerate
-frames, and that ``solve`` is bit-identical to the previous per-frame code (replay reproduces recordings).
+frames, and that ``solve`` with ``pip_choice="side_rule"`` is bit-identical to the previous per-frame code
+(every float; every flag but AMBIGUOUS).
 """
 
 from __future__ import annotations
@@ -25,6 +44,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -33,6 +53,7 @@ from bighand_capture.hand import _scalar
 from bighand_capture.hand import _soa as V
 from bighand_capture.hand._scalar import ScalarIK
 from bighand_capture.hand.kinematics import ShapeFrames, finger_angles_soa, shape_frames
+from bighand_capture.hand.limits import flexion_limits
 from bighand_capture.hand.names import (
     DIP_IDX,
     FINGERS,
@@ -77,6 +98,8 @@ class IKFlags(enum.IntFlag):
     TWIST_UNDEFINED = 0x40  # dof: straight finger and no flexion axis: MCP twist undefined
     GIMBAL = 0x80  # dof: MCP flexion at +-90 deg: abduction and twist not separable
     NOT_COMPUTED = 0x100  # the value is NaN (see the other bits for why)
+    AMBIGUOUS = 0x200  # PIP: its mirror about line MCP-DIP fits the sensors too, is anatomically possible,
+    # and lies more than ambiguity_tol_mm away (the distance: pip_ambiguity_mm)
 
 
 _FLAG_TEXT = {
@@ -89,12 +112,13 @@ _FLAG_TEXT = {
     IKFlags.TWIST_UNDEFINED: "straight finger: MCP twist undefined",
     IKFlags.GIMBAL: "MCP flexion at +-90 deg: abduction and twist not separable",
     IKFlags.NOT_COMPUTED: "not computed (NaN)",
+    IKFlags.AMBIGUOUS: "PIP ambiguous: its mirror about line MCP-DIP fits the sensors too (distance in pip_ambiguity_mm)",
 }
 
 
 # the scalar live path uses plain ints for speed; they must be the same bits
 for _name in ("SENSOR_MISSING", "SENSOR_INVALID", "COLLINEAR", "BEYOND_REACH", "TOO_CLOSE", "SIDE_CONFLICT", "GIMBAL",
-              "NOT_COMPUTED"):  # fmt: skip
+              "NOT_COMPUTED", "AMBIGUOUS"):  # fmt: skip
     assert getattr(_scalar, _name) == IKFlags[_name], _name
 assert _scalar._TANGENT_MM == _TANGENT_MM
 
@@ -106,12 +130,17 @@ def describe_flags(flags: int) -> list[str]:
 
 @dataclass(frozen=True, slots=True)
 class IKOptions:
-    """Tunables of the IK; defaults suit trakSTAR noise (1.4 mm, 0.5 deg RMS)."""
+    """Tunables of the IK; defaults suit trakSTAR noise (1.4 mm, 0.5 deg RMS). See the module docstring."""
 
     pip_plane: Literal["tdm", "sensor"] = "tdm"  # paper's plane of T, D, M, or the nail sensor's plane
     collinear_tol_mm: float = 1.0  # T closer than this to line MD counts as collinear
     reach_tol_mm: float = 5.0  # beyond-reach excess clamped (flagged); more than this: NOT_COMPUTED
     quat_norm_tol: float = 0.05  # |1 - |q|| above this marks the sensor invalid (14-bit words: ~1e-3)
+    pip_choice: Literal["prior", "side_rule"] = "prior"  # which PIP solution: anatomy (+ continuity), or the old rule
+    #: {finger: {dof: (lo, hi) deg}} the prior's MCP/PIP/DIP flexion limits (default limits.ANATOMICAL_LIMITS_DEG)
+    angle_limits_deg: Mapping[str, Mapping[str, tuple[float, float]]] | None = None
+    prior_margin_deg: float = 10.0  # a PIP solution within the limits widened by this is possible (flagged)
+    ambiguity_tol_mm: float = 1.0  # AMBIGUOUS when the possible alternative lies further than this
 
 
 @dataclass(frozen=True)
@@ -124,6 +153,8 @@ class IKBatch:
     dof_flags: np.ndarray  # (N, 31) uint32
     reach_excess_mm: np.ndarray  # (N, 5) |M-D| - (b1 + b2) when positive, else 0 (diagnostic)
     joints_camera_mm: np.ndarray | None = None  # (N, 21, 3) camera frame when a calibration was given
+    #: (N, 5) mm: distance from the PIP to its possible mirror solution (0: none; NaN: PIP not computed)
+    pip_ambiguity_mm: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -142,6 +173,7 @@ class IKBatch:
             dof_flags=self.dof_flags[i],
             reach_excess_mm=self.reach_excess_mm[i],
             joints_camera_mm=None if self.joints_camera_mm is None else self.joints_camera_mm[i],
+            pip_ambiguity_mm=None if self.pip_ambiguity_mm is None else self.pip_ambiguity_mm[i],
         )
 
 
@@ -155,6 +187,7 @@ class IKFrame:
     dof_flags: np.ndarray  # (31,) uint32
     reach_excess_mm: np.ndarray  # (5,)
     joints_camera_mm: np.ndarray | None = None
+    pip_ambiguity_mm: np.ndarray | None = None  # (5,) mm, see IKBatch
 
     @property
     def valid(self) -> np.ndarray:
@@ -183,11 +216,32 @@ for _j, _ss in enumerate(_JOINT_SENSORS):
     JOINT_SENSOR_DEPENDENCY[_j, list(_ss)] = True
 
 
+class PipContinuity:
+    """The live path's memory of each finger's PIP choice (for ``HandIK.solve``; one per stream of frames).
+
+    ``signed_pip_deg`` (5, 2): the PIP flexion (deg, negative = hyperextended) reported for each finger in
+    the last two frames, NaN when unknown. When anatomy cannot decide between the two PIP solutions, the
+    one on the side of the flexion extrapolated from these two frames is taken (a finger straightening
+    through 0 deg into hyperextension continues there; the previous choice alone would bounce it back).
+    A finger whose PIP was not computed forgets its history. The caller owns it and calls ``reset`` at a
+    discontinuity (a new recording, a gap in the frames), so a replay of the same frames repeats it.
+    """
+
+    __slots__ = ("signed_pip_deg",)
+
+    def __init__(self) -> None:
+        self.signed_pip_deg = np.full((5, 2), np.nan)
+
+    def reset(self) -> None:
+        """Forget every finger's history."""
+        self.signed_pip_deg[:] = np.nan
+
+
 class HandIK:
     """IK for one subject's hand shape (and optionally a tracker->camera calibration).
 
     Construct once per session; ``solve`` per live frame, ``solve_batch`` for arrays of frames.
-    Thread-safe (no mutable state after construction). The first construction in a process imports numba
+    Thread-safe (no mutable state after construction; the continuity state is the caller's). The first construction in a process imports numba
     and loads (or, after a code change, compiles) the per-frame kernel: ~0.8 s, so the first live frame
     does not pay it.
     """
@@ -205,12 +259,20 @@ class HandIK:
         opt = self.options
         if opt.pip_plane not in ("tdm", "sensor"):
             raise ValueError(f"IKOptions.pip_plane: expected 'tdm' or 'sensor', got {opt.pip_plane!r}")
-        for name in ("collinear_tol_mm", "reach_tol_mm"):
+        if opt.pip_choice not in ("prior", "side_rule"):
+            raise ValueError(f"IKOptions.pip_choice: expected 'prior' or 'side_rule', got {opt.pip_choice!r}")
+        for name in ("collinear_tol_mm", "reach_tol_mm", "prior_margin_deg", "ambiguity_tol_mm"):
             if not getattr(opt, name) >= 0.0:
-                raise ValueError(f"IKOptions.{name}: must be >= 0 mm, got {getattr(opt, name)!r}")
+                raise ValueError(f"IKOptions.{name}: must be >= 0, got {getattr(opt, name)!r}")
         if not 0.0 < opt.quat_norm_tol < 1.0:
             raise ValueError(f"IKOptions.quat_norm_tol: must be in (0, 1), got {opt.quat_norm_tol!r}")
-        self._scalar = ScalarIK(self.frames, self.options)
+        try:
+            self.flexion_limits_deg = flexion_limits(opt.angle_limits_deg)  # (5, 6) MCP, PIP, DIP (lo, hi)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"IKOptions.angle_limits_deg: expected {{finger: {{dof: (lo, hi)}}}} in deg ({exc})") from None
+        if not np.all(self.flexion_limits_deg[:, 0::2] <= self.flexion_limits_deg[:, 1::2]):
+            raise ValueError(f"IKOptions.angle_limits_deg: a (lo, hi) pair has lo > hi: {self.flexion_limits_deg.tolist()}")
+        self._scalar = ScalarIK(self.frames, self.options, self.flexion_limits_deg)
 
     # -- per frame -----------------------------------------------------------------------------------
     def solve(
@@ -218,8 +280,13 @@ class HandIK:
         positions_mm: np.ndarray,
         quaternions_wxyz: np.ndarray,
         valid: np.ndarray | None = None,
+        continuity: PipContinuity | None = None,
     ) -> IKFrame:
-        """IK of one frame: positions (6, 3) mm, quaternions (6, 4) wxyz, valid (6,) bool (S1..S6)."""
+        """IK of one frame: positions (6, 3) mm, quaternions (6, 4) wxyz, valid (6,) bool (S1..S6).
+
+        ``continuity``: the previous frames' PIP choices (updated here); None decides each frame alone,
+        as ``solve_batch`` does. Only used with ``pip_choice="prior"``.
+        """
         pos = np.asarray(positions_mm, dtype=np.float64)
         quat = np.asarray(quaternions_wxyz, dtype=np.float64)
         if pos.shape != (6, 3):
@@ -230,9 +297,10 @@ class HandIK:
             valid = np.asarray(valid, dtype=bool)
             if valid.shape != (6,):
                 raise ValueError(f"valid: expected shape (6,), got {valid.shape}")
-        joints, dof, jflags, dflags, excess = self._scalar.solve(pos, quat, valid)
+        cs = None if continuity is None else continuity.signed_pip_deg
+        joints, dof, jflags, dflags, excess, amb = self._scalar.solve(pos, quat, valid, cs)
         cam = None if self.calibration is None else self.calibration.tracker_to_camera(joints)
-        return IKFrame(joints, dof, jflags, dflags, excess, cam)
+        return IKFrame(joints, dof, jflags, dflags, excess, cam, amb)
 
     def solve_vectorised_frame(
         self, positions_mm: np.ndarray, quaternions_wxyz: np.ndarray, valid: np.ndarray | None = None
@@ -274,6 +342,7 @@ class HandIK:
             dof_flags=np.concatenate([p.dof_flags for p in parts]),
             reach_excess_mm=np.concatenate([p.reach_excess_mm for p in parts]),
             joints_camera_mm=None if self.calibration is None else np.concatenate([p.joints_camera_mm for p in parts]),  # type: ignore[misc]
+            pip_ambiguity_mm=np.concatenate([p.pip_ambiguity_mm for p in parts]),  # type: ignore[misc]
         )
 
     def _solve(self, pos: np.ndarray, quat: np.ndarray, given: np.ndarray) -> IKBatch:
@@ -327,11 +396,15 @@ class HandIK:
         d_md = V.norm(md)
         t_off_line = V.norm(c_tdm) / np.where(d_md > 1e-9, d_md, 1.0)
         collinear = t_off_line < opt.collinear_tol_mm
+        prior = opt.pip_choice == "prior"
         if opt.pip_plane == "tdm":
             # oriented so that T is on the negative side: P goes to the positive side (paper rule (4))
             x_tdm = V.normalize(c_tdm)
             axis = V.where(collinear, x_sensor, x_tdm)
+            # the normal against the nail sensor's flexion axis: rule (4) puts P on the hyperextended side
             side_conflict = ~collinear & (V.dot(x_tdm, x_sensor) < 0.0)
+            if prior:  # orient the normal as the flexion axis: +w below is then the flexed side
+                axis = V.where(side_conflict, V.scale(x_tdm, -1.0), axis)
         else:
             axis = x_sensor
             side_conflict = np.zeros_like(collinear)
@@ -344,7 +417,7 @@ class HandIK:
         d = V.norm(e)
         dd = np.where(d > 1e-9, d, 1.0)
         u = V.scale(e, 1.0 / dd)
-        w = V.cross(u, axis)  # in-plane, perpendicular to MD, on the side where PIP flexion is positive
+        w = V.cross(u, axis)  # in-plane, perpendicular to MD; the side where PIP flexion is positive (see flip)
         excess = d - (b1p + b2)
         too_close = (d < np.abs(b1p - b2)) | (d <= 1e-9) | (b1p_sq <= 0.0)
         # |excess| below _TANGENT_MM counts as exactly tangent (a straight finger): at tangency h = sqrt(~excess)
@@ -358,7 +431,30 @@ class HandIK:
         h = np.sqrt(np.maximum(h_sq, 0.0))
         a = np.where(beyond, d * b1p / np.maximum(b1p + b2, 1e-9), a)  # clamp: split the excess
         h = np.where(beyond | tangent, 0.0, h)
-        pip = V.add(m_in, V.add(V.scale(u, a), V.scale(w, h)))
+
+        # -- the two solutions m_in + a u +- h w: anatomy, then the plane's rule -------------------------
+        # side_rule keeps the T-D-M orientation, whose +w is the extended side where the rule says so
+        flip = side_conflict & (not prior)
+        # hand frame = S6 rotation @ the shape's hand frame (the same as hand_frame() of these joints); bu:
+        # each finger's rest z axis (palmar) in the input frame, for the MCP flexion of the two solutions
+        hs = sf.hand_in_s6
+        hand_axes = tuple(V.matvec(r6, (hs[0, k], hs[1, k], hs[2, k])) for k in range(3))
+        rz = sf.rest_in_hand[:, :, 2]
+        bu = tuple(hand_axes[0][c] * rz[:, 0] + hand_axes[1][c] * rz[:, 1] + hand_axes[2][c] * rz[:, 2] for c in range(3))
+        ext_in, ext_ok, flex_in, flex_ok = _candidates_in_limits(
+            self.flexion_limits_deg, opt.prior_margin_deg, a, h, d, np.where(flip, -1.0, 1.0), b1, h_m,
+            V.dot(bu, u), V.dot(bu, w), V.dot(bu, axis), V.dot(v1, u), V.dot(v1, w))  # fmt: skip
+        if prior:
+            # an impossible solution loses; then one within the limits beats one only within the widened limits;
+            # then the plane's rule (the per-frame path consults its continuity before the limits)
+            choose_ext = np.where(flex_ok != ext_ok, ext_ok, np.where(flex_in != ext_in, ext_in, side_conflict))
+        else:
+            choose_ext = flip
+        alt_ok = np.where(choose_ext, flex_ok, ext_ok)
+        chosen_ok = np.where(choose_ext, ext_ok, flex_ok)
+        ambiguity = np.where(alt_ok | ~chosen_ok, 2.0 * h, 0.0)
+        h_signed = np.where(choose_ext & prior, -h, h)
+        pip = V.add(m_in, V.add(V.scale(u, a), V.scale(w, h_signed)))
 
         # -- flags -----------------------------------------------------------------------------------
         jflags = np.zeros((n, N_JOINTS), dtype=u32)
@@ -368,6 +464,7 @@ class HandIK:
         geo |= np.where(too_close, u32(IKFlags.TOO_CLOSE), u32(0))
         geo |= np.where(side_conflict, u32(IKFlags.SIDE_CONFLICT), u32(0))
         geo |= np.where(too_close | beyond_fatal, u32(IKFlags.NOT_COMPUTED), u32(0))
+        geo |= np.where((ambiguity > opt.ambiguity_tol_mm) & ~(too_close | beyond_fatal), u32(IKFlags.AMBIGUOUS), u32(0))
         if not all_usable:
             geo = np.where(nail_ok, geo, u32(0))  # geometry of garbage input means nothing
             missing = ~given
@@ -392,11 +489,10 @@ class HandIK:
         reach_excess = np.maximum(excess, 0.0)
         if not all_usable:
             reach_excess = np.where(nail_ok, reach_excess, np.nan)
+        if any_bad:
+            ambiguity = np.where(bad[:, PIP_SLICE], np.nan, ambiguity)
 
         # -- 31 dof -------------------------------------------------------------------------------------
-        # hand frame = S6 rotation @ the shape's hand frame (the same as hand_frame() of these joints)
-        hs = sf.hand_in_s6
-        hand_axes = tuple(V.matvec(r6, (hs[0, k], hs[1, k], hs[2, k])) for k in range(3))
         if any_bad:
             pip_bad = bad[:, PIP_SLICE]
             pip = V.where(pip_bad, (np.nan, np.nan, np.nan), pip)  # type: ignore[arg-type]
@@ -430,7 +526,46 @@ class HandIK:
         cam = None
         if self.calibration is not None:
             cam = self.calibration.tracker_to_camera(joints)
-        return IKBatch(joints, dof, jflags, dflags, reach_excess, cam)
+        return IKBatch(joints, dof, jflags, dflags, reach_excess, cam, ambiguity)
+
+
+def _wrap_pi(x: np.ndarray) -> np.ndarray:
+    """Angles in (-2 pi, 2 pi) -> (-pi, pi]."""
+    return np.where(x > np.pi, x - 2.0 * np.pi, np.where(x <= -np.pi, x + 2.0 * np.pi, x))
+
+
+def _candidates_in_limits(
+    lim: np.ndarray, margin: float, a: np.ndarray, h: np.ndarray, d: np.ndarray, sw: np.ndarray, b1: np.ndarray,
+    h_m: np.ndarray, bu_u: np.ndarray, bu_w: np.ndarray, bu_ax: np.ndarray, v1_u: np.ndarray, v1_w: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Whether each PIP solution's MCP, PIP and DIP flexion lie within the limits ``lim`` (5, 6) (``*_in``) and
+    within them widened by ``margin`` deg (``*_ok``: anatomically possible) -> (ext_in, ext_ok, flex_in, flex_ok).
+
+    In the finger plane, u along M' -> D and w_f = sw * w the normal towards the flexed side: the flexed
+    solution is M' + a u + h w_f, the extended one M' + a u - h w_f. Flexion turns a bone away from w_f, so a
+    bone's direction angle is atan2(-v.w_f, v.u): MCP->PIP at -+alpha = atan2(h, a), PIP->DIP at +-beta =
+    atan2(h, d - a); PIP flexion +-(alpha + beta), DIP flexion psi_d -+ beta (psi_d: the distal bone, V1);
+    MCP flexion asin of the proximal bone's palmar component (kinematics: Rx(flexion) tilts y towards z).
+    The same expressions, in the same order, as the per-frame kernel (_scalar.py).
+    """
+    deg = 180.0 / np.pi
+    alpha = np.arctan2(h, a)
+    beta = np.arctan2(h, d - a)
+    pip = (alpha + beta) * deg
+    psi = np.arctan2(-(sw * v1_w), v1_u)
+    dip_f = _wrap_pi(psi - beta) * deg
+    dip_e = _wrap_pi(psi + beta) * deg
+    base = a * bu_u - h_m * bu_ax
+    side = h * (sw * bu_w)
+    mcp_f = np.arcsin(np.clip((base + side) / b1, -1.0, 1.0)) * deg
+    mcp_e = np.arcsin(np.clip((base - side) / b1, -1.0, 1.0)) * deg
+
+    def within(mcp: np.ndarray, p: np.ndarray, dp: np.ndarray, m: float) -> np.ndarray:
+        return ((mcp >= lim[:, 0] - m) & (mcp <= lim[:, 1] + m) & (p >= lim[:, 2] - m) & (p <= lim[:, 3] + m)
+                & (dp >= lim[:, 4] - m) & (dp <= lim[:, 5] + m))  # fmt: skip
+
+    return (within(mcp_e, -pip, dip_e, 0.0), within(mcp_e, -pip, dip_e, margin),
+            within(mcp_f, pip, dip_f, 0.0), within(mcp_f, pip, dip_f, margin))  # fmt: skip
 
 
 def sensor_valid_mask(sensor_flags: np.ndarray | Sequence[int]) -> np.ndarray:
@@ -465,6 +600,7 @@ __all__ = [
     "IKFlags",
     "IKFrame",
     "IKOptions",
+    "PipContinuity",
     "describe_flags",
     "sensor_valid_mask",
     "solve_ik",

@@ -18,6 +18,11 @@ def _flags(res, joint: int) -> IKFlags:
     return IKFlags(int(res.joint_flags[joint]))
 
 
+#: a slightly bent PIP's mirror solution is anatomically possible: flagged on well-posed poses too (the
+#: prior still picks the truth there: the joints are compared exactly); other flags must not appear
+_AMB = np.uint32(IKFlags.AMBIGUOUS)
+
+
 @pytest.mark.parametrize("pip_plane", ["tdm", "sensor"])
 @pytest.mark.parametrize("which", ["shape", "left_shape"])
 def test_exact_recovery(request, which: str, pip_plane: str) -> None:
@@ -26,7 +31,7 @@ def test_exact_recovery(request, which: str, pip_plane: str) -> None:
     fk = forward_kinematics(shape, dof)
     res = HandIK(shape, options=IKOptions(pip_plane=pip_plane)).solve_batch(fk.sensor_positions_mm,
                                                                              fk.sensor_quaternions_wxyz)
-    assert np.all(res.joint_flags == 0), describe_flags(int(np.bitwise_or.reduce(res.joint_flags.ravel())))
+    assert np.all(res.joint_flags & ~_AMB == 0), describe_flags(int(np.bitwise_or.reduce(res.joint_flags.ravel())))
     assert np.abs(res.joints_mm - fk.joints_mm).max() < 1e-6  # mm
     assert np.abs(res.dof - dof).max() < 1e-6  # mm and deg
     # the angles-from-joints path alone (no sensor axes) agrees too
@@ -71,7 +76,8 @@ def test_per_frame_path_matches_batch(shape: HandShape) -> None:
         np.testing.assert_allclose(fr.joints_mm, batch.joints_mm[i], atol=1e-9, rtol=0)
         np.testing.assert_allclose(fr.dof, batch.dof[i], atol=1e-9, rtol=0)
         np.testing.assert_array_equal(fr.joint_flags, batch.joint_flags[i])
-        assert fr.ok and fr.reasons() == {}
+        np.testing.assert_allclose(fr.pip_ambiguity_mm, batch.pip_ambiguity_mm[i], atol=1e-9, rtol=0)
+        assert fr.ok and np.all(fr.joint_flags & ~_AMB == 0)
 
 
 def test_camera_frame_with_calibration(shape: HandShape) -> None:
@@ -122,7 +128,8 @@ def test_missing_nail_sensor(shape: HandShape) -> None:
         assert _flags(fr, j) == IKFlags.SENSOR_MISSING | IKFlags.NOT_COMPUTED
         assert np.all(np.isnan(fr.joints_mm[j]))
     others = [j for j in range(21) if j not in (PIP_IDX[1], DIP_IDX[1], TIP_IDX[1])]
-    assert np.all(fr.joint_flags[others] == 0)
+    assert np.all(fr.joint_flags[others] & ~_AMB == 0)
+    assert np.isnan(fr.pip_ambiguity_mm[1]) and not np.isnan(fr.pip_ambiguity_mm[[0, 2, 3, 4]]).any()
     assert np.all(np.isnan(fr.dof[dof_index(1, 0) : dof_index(1, 4) + 1]))
     assert np.all(fr.dof_flags[dof_index(1, 0) : dof_index(1, 4) + 1] & IKFlags.SENSOR_MISSING)
     assert "ITIP" in fr.reasons() and "missing" in fr.reasons()["ITIP"][0]
@@ -210,10 +217,19 @@ def test_side_conflict(shape: HandShape) -> None:
     _, fk = _pose(shape, **{"3__3": 10.0, "3__4": -50.0})  # DIP hyperextended: T on P's side of MD
     fr = HandIK(shape).solve(fk.sensor_positions_mm, fk.sensor_quaternions_wxyz)
     assert _flags(fr, PIP_IDX[3]) & IKFlags.SIDE_CONFLICT
-    # the sensor-plane option handles it (it follows the sensor's flexion axis)
-    fr2 = HandIK(shape, options=IKOptions(pip_plane="sensor")).solve(fk.sensor_positions_mm, fk.sensor_quaternions_wxyz)
-    assert fr2.joint_flags[PIP_IDX[3]] == 0
+    # the sensor-plane option with the old side rule follows the sensor's flexion axis: the truth; DIP -50 deg
+    # lies beyond the widened anatomical limit (-40), the mirror solution (PIP -10, DIP -37) within it:
+    # flagged AMBIGUOUS with the distance to it
+    opt = IKOptions(pip_plane="sensor", pip_choice="side_rule")
+    fr2 = HandIK(shape, options=opt).solve(fk.sensor_positions_mm, fk.sensor_quaternions_wxyz)
+    assert fr2.joint_flags[PIP_IDX[3]] == IKFlags.AMBIGUOUS
     np.testing.assert_allclose(fr2.joints_mm[PIP_IDX[3]], fk.joints_mm[PIP_IDX[3]], atol=1e-6)
+    # the anatomical prior takes the possible one instead (a hand beyond the widened limits is outside its contract)
+    fr3 = HandIK(shape, options=IKOptions(pip_plane="sensor")).solve(fk.sensor_positions_mm, fk.sensor_quaternions_wxyz)
+    assert fr3.joint_flags[PIP_IDX[3]] == 0 and fr3.pip_ambiguity_mm[3] == 0.0
+    err = np.linalg.norm(fr3.joints_mm[PIP_IDX[3]] - fk.joints_mm[PIP_IDX[3]])
+    assert err == pytest.approx(fr2.pip_ambiguity_mm[3], abs=1e-6)
+    assert fr3.dof[dof_index(3, 3)] == pytest.approx(-10.0, abs=1e-6)
 
 
 def test_gimbal_flag(shape: HandShape) -> None:
@@ -385,7 +401,7 @@ def test_exact_recovery_random_shapes_and_mountings(shape: HandShape, seed: int)
     fk = forward_kinematics(s, dof)
     ik = HandIK(s)
     res = ik.solve_batch(fk.sensor_positions_mm, fk.sensor_quaternions_wxyz)
-    assert np.all(res.joint_flags == 0)
+    assert np.all(res.joint_flags & ~_AMB == 0)
     assert np.abs(res.joints_mm - fk.joints_mm).max() < 1e-6
     assert np.abs(res.dof - dof).max() < 1e-6
     fr = ik.solve(fk.sensor_positions_mm[0], fk.sensor_quaternions_wxyz[0])

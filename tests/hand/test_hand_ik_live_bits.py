@@ -4,7 +4,9 @@ Replay re-annotates recordings made by the previous per-frame code and must repr
 on seeded clean, noisy and degenerate frames (every float by its bit pattern, every flag word exactly):
 - ``HandIK.solve``, and the same path with the kernel's own source run as Python (the numba dispatcher's
   ``py_func``, what NUMBA_DISABLE_JIT=1 runs), are compared with a frozen copy of that code
-  (hand_scalar_reference.py);
+  (hand_scalar_reference.py), with that code's choice between the two PIP solutions
+  (``pip_choice="side_rule"``; the default anatomical prior chooses differently by design) and every flag
+  but AMBIGUOUS, which that code did not have;
 - the compiled kernel is compared with its Python source on every output buffer, including the
   intermediate angle inputs and normalised quaternions, so a compiler-side change (fastmath, FMA
   contraction, a numba upgrade) shows up as a kernel difference, not only as a changed end result.
@@ -108,10 +110,11 @@ def _run_kernel(kernel: Callable[..., Any], sk: ScalarIK, pos: np.ndarray, quat:
     kernel does not write compare equal too.
     """
     out = [np.full(63, np.nan), np.zeros(21, np.uint32), np.full(31, np.nan), np.zeros(31, np.uint32),
-           np.full(5, np.nan), np.full((5, 10), np.nan), np.full((6, 4), np.nan)]  # fmt: skip
+           np.full(5, np.nan), np.full((5, 10), np.nan), np.full((6, 4), np.nan), np.full(5, np.nan)]  # fmt: skip
     given = np.ones(6, np.bool_) if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
+    no_continuity = np.full((5, 2), np.nan)
     palm_ok = kernel(np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(quat, dtype=np.float64), given,
-                     sk._fc, sk._pc, sk.tdm, sk.collinear_tol, sk.reach_tol, sk.qtol, *out)  # fmt: skip
+                     sk._fc, sk._pc, *sk.kernel_options(), no_continuity, False, *out)  # fmt: skip
     return bool(palm_ok), out
 
 
@@ -121,7 +124,8 @@ def test_live_path_bit_identical_to_previous_version(shape: HandShape, left_shap
                                                      collinear_tol_mm: float) -> None:  # fmt: skip
     """``HandIK.solve`` (compiled kernel) and the same path on the kernel's Python source reproduce the frozen
     helper-based version bit for bit, and the frames reach every flag (so every branch was compared)."""
-    opt = IKOptions(pip_plane=pip_plane, collinear_tol_mm=collinear_tol_mm)
+    opt = IKOptions(pip_plane=pip_plane, collinear_tol_mm=collinear_tol_mm, pip_choice="side_rule")
+    new_bits = np.uint32(IKFlags.AMBIGUOUS)  # flags the frozen code did not have
     for s, seed in ((shape, 1), (left_shape, 2)):
         ik = HandIK(s, options=opt)
         ref = ReferenceScalarIK(ik.frames, opt)
@@ -134,8 +138,8 @@ def test_live_path_bit_identical_to_previous_version(shape: HandShape, left_shap
             for got in ((fr.joints_mm, fr.dof, fr.joint_flags, fr.dof_flags, fr.reach_excess_mm), py):
                 np.testing.assert_array_equal(_bits(got[0]), _bits(j))
                 np.testing.assert_array_equal(_bits(got[1]), _bits(d))
-                np.testing.assert_array_equal(got[2], jf)
-                np.testing.assert_array_equal(got[3], df)
+                np.testing.assert_array_equal(got[2] & ~new_bits, jf)
+                np.testing.assert_array_equal(got[3] & ~new_bits, df)
                 np.testing.assert_array_equal(_bits(got[4]), _bits(ex))
                 assert got[2].dtype == np.uint32 and got[3].dtype == np.uint32
                 assert got[0].shape == (21, 3) and got[1].shape == (31,) and got[4].shape == (5,)
