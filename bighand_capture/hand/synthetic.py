@@ -3,7 +3,8 @@
 Used by the tests (exact IK recovery), the noise-propagation bench, and the demo-fixture generator (a
 synthetic session: ``synthetic_dof`` -> ``kinematics.forward_kinematics`` -> six sensor poses per record).
 The motions stay inside the IK's well-posed region (PIP flexion > 0, TIP on the other side of line
-MCP-DIP from the PIP) and inside the anatomical limits of checks.py.
+MCP-DIP from the PIP) and inside the anatomical limits of limits.py. ``collinear_dip_deg`` poses the
+ambiguous straight-looking finger on purpose (tests/hand/test_hand_ik_ambiguity.py, bench/ik_ambiguity.py).
 """
 
 from __future__ import annotations
@@ -80,3 +81,16 @@ def add_tracker_noise(
     delta = Rotation.from_rotvec(rng.normal(0.0, orientation_rms_deg / np.sqrt(3.0), (flat.shape[0], 3)), degrees=True)
     noisy_q = (rot * delta).as_quat(scalar_first=True).reshape(q.shape)
     return noisy_pos, noisy_q
+
+
+def collinear_dip_deg(bone_lengths_mm: np.ndarray, pip_deg: np.ndarray | float) -> np.ndarray:
+    """The DIP flexion (deg) that puts the TIP on line MCP-DIP for a PIP flexion ``pip_deg`` (deg).
+
+    ``bone_lengths_mm`` (..., 3) MCP-PIP, PIP-DIP, DIP-TIP. In the finger plane the line MCP-DIP leaves
+    the MCP at atan2(b2 sin p, b1 + b2 cos p) from the proximal bone; the distal bone lies on it when
+    p + q equals that angle. Used to pose the IK's collinear (straight-looking) case, where the plane of
+    T, D, M is undefined and the hyperextended and flexed PIP fit the sensors alike.
+    """
+    b = np.asarray(bone_lengths_mm, dtype=np.float64)
+    p = np.deg2rad(np.asarray(pip_deg, dtype=np.float64))
+    return np.rad2deg(np.arctan2(b[..., 1] * np.sin(p), b[..., 0] + b[..., 1] * np.cos(p)) - p)
