@@ -9,6 +9,7 @@ import numpy as np
 N_JOINTS = 21
 N_SENSORS = 6
 N_ANGLES = 31
+N_FINGERS = 5
 
 # BigHand2.2M joint order (DESIGN.md 6).
 JOINT_NAMES = (
@@ -75,6 +76,10 @@ class FrameAnnotation:
     # every clock model (camera, tracker units) locked when the frame was decided: False while one
     # warms up (a fitted camera clock needs 25 s, see bighand_capture.timing.camera_clock) or re-locks
     timing_locked: bool = True
+    # (5,) per finger (thumb..little), mm: distance from the reported PIP to the other PIP position that
+    # fits the sensors equally and is anatomically possible (hand.ik: AMBIGUOUS above 1 mm); 0 when there is
+    # none, NaN when the PIP was not computed; None in files written before the field
+    pip_ambiguity_mm: np.ndarray | None = None
 
     @property
     def annotated(self) -> bool:
@@ -93,6 +98,7 @@ class FrameAnnotation:
             "uv_px": (N_JOINTS, 2),
             "angles_deg": (N_ANGLES,),
             "joint_valid": (N_JOINTS,),
+            "pip_ambiguity_mm": (N_FINGERS,),
         }
         for name, shape in shapes.items():
             value = getattr(self, name)

@@ -177,6 +177,8 @@ def annotation_to_proto(ann: FrameAnnotation) -> Any:
         msg.joint_valid.extend(np.asarray(ann.joint_valid, bool).tolist())
     msg.joint_reason.extend(ann.joint_reason)
     msg.residuals_mm.extend(np.asarray(ann.residuals_mm, np.float64).ravel().tolist())
+    if ann.pip_ambiguity_mm is not None:
+        msg.pip_ambiguity_mm.extend(np.asarray(ann.pip_ambiguity_mm, np.float64).tolist())
     return msg
 
 
@@ -214,6 +216,7 @@ def annotation_from_proto(msg: Any) -> FrameAnnotation:
         joint_reason=tuple(msg.joint_reason),
         residuals_mm=np.asarray(msg.residuals_mm, np.float64),
         timing_locked=not msg.timing_unlocked,
+        pip_ambiguity_mm=arr(msg.pip_ambiguity_mm, np.float64, (-1,)),
     )
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.calibration.pnp import project_points
-from bighand_capture.hand.ik import HandIK, describe_flags
+from bighand_capture.hand.ik import HandIK, PipContinuity, describe_flags
 from bighand_capture.hand.names import SENSOR_NAMES
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.recording.annotation import FrameAnnotation
@@ -53,7 +53,7 @@ _REASON_TEXT: dict[int, str] = {0: ""}  # IK flag word -> the annotation's joint
 
 def _reason_text(flags: int) -> str:
     text = "; ".join(describe_flags(flags)) if flags else ""
-    if len(_REASON_TEXT) < 4096:  # bounded: 9 flag bits
+    if len(_REASON_TEXT) < 4096:  # bounded: 10 flag bits
         _REASON_TEXT[flags] = text
     return text
 
@@ -171,6 +171,7 @@ class FrameProcessor:
         self.shape = shape
         self.calibration = calibration
         self.ik = HandIK(shape, calibration)
+        self.pip_continuity = PipContinuity()  # the live IK's PIP choices (hand.ik), fresh per recording
         self.intrinsics = calibration.intrinsics
         self._project = _projector(calibration.intrinsics)
         self.clock = CycleClock(list(settings.units), period_ns=report_period_ns(settings.measurement_rate_hz),
@@ -386,18 +387,19 @@ class FrameProcessor:
         scalar path (~0.2 ms), as soon as it is decided. ``solve_batch`` costs ~3 ms per call whatever
         the batch size (hundreds of numpy calls), so it is used only when ``ik_batch`` > 1 asks for
         batches of that many paired frames (frames decided after a waiting paired frame wait with it,
-        keeping the order; latency grows by the batch's span). Both paths agree to 1e-9 mm.
+        keeping the order; latency grows by the batch's span). Both paths agree to 1e-9 mm, but for the
+        per-frame path's PIP continuity (hand.ik.PipContinuity) where the anatomy cannot choose.
         """
         decided = self._decided
         if not decided:
             return []
         if self.ik_batch <= 1:
             self._decided = []
-            solve, project, res = self.ik.solve, self._project, self._result
+            solve, project, res, cont = self.ik.solve, self._project, self._result, self.pip_continuity
             out: list[Any] = []
             for r in decided:
                 if r.status is SyncStatus.PAIRED:
-                    ikf = solve(r.positions_mm, r.quaternions_wxyz)
+                    ikf = solve(r.positions_mm, r.quaternions_wxyz, continuity=cont)
                     out.append(res(r, ikf, project(ikf.joints_camera_mm)))
                 else:
                     out.append(res(r, None, None))
@@ -470,6 +472,7 @@ class FrameProcessor:
             sync_class="interpolated" if interpolated else "paired",
             sensor_gap_ns=gaps, joints_camera_mm=joints_cam, uv_px=uv, angles_deg=ikf.dof,
             joint_valid=valid, joint_reason=reasons, residuals_mm=residuals, timing_locked=timing_locked,
+            pip_ambiguity_mm=ikf.pip_ambiguity_mm,
         )
         return FrameResult(ann, frame.host_ns, int(frame.flags), all_valid, ikf.joints_mm)
 

@@ -182,3 +182,21 @@ def test_annotations_say_whether_the_clocks_had_locked() -> None:
     assert not any(r.annotation.timing_locked for r in results)
     cam = next(s for s in proc.status()["timing"]["streams"] if s["name"] == "camera")
     assert cam["locked"] is False and 20.0 < cam["warmup_remaining_s"] < 22.0
+
+
+def test_annotations_carry_the_live_ik_pip_ambiguity(session) -> None:
+    """Each annotated frame has the IK's per-finger pip_ambiguity_mm, its PIP reason says so above 1 mm, and
+    the per-frame path keeps the IK's PIP continuity (every finger's history known at the end)."""
+    proc, results = run(session, "nearest", ik_batch=1)
+    annotated = [r.annotation for r in results if r.annotation.joints_camera_mm is not None]
+    assert annotated
+    n_amb = 0
+    for a in annotated:
+        assert a.pip_ambiguity_mm is not None and a.pip_ambiguity_mm.shape == (5,)
+        flagged = ["PIP ambiguous" in a.joint_reason[6 + 3 * f] for f in range(5)]
+        assert flagged == (a.pip_ambiguity_mm > 1.0).tolist()
+        n_amb += sum(flagged)
+    assert n_amb > 0  # the demo's thumb bends little: its mirror solution is possible
+    assert np.isfinite(proc.pip_continuity.signed_pip_deg).all()
+    proc.reset()
+    assert np.isnan(proc.pip_continuity.signed_pip_deg).all()

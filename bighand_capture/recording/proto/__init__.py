@@ -262,6 +262,14 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
                 "a clock model (camera or a tracker unit) was not yet locked when the frame was decided; "
                 "false in files written before this field (which did not check)",
             ),
+            (
+                "pip_ambiguity_mm",
+                "double",
+                True,
+                "per finger (5, thumb..little): distance from the PIP to its mirror solution about line MCP-DIP "
+                "when that is anatomically possible, mm (0: none; NaN: PIP not computed); empty in files "
+                "written before this field",
+            ),
         ],
     ),
     "Status": (
