@@ -42,6 +42,14 @@ GIMBAL = 0x80
 NOT_COMPUTED = 0x100
 AMBIGUOUS = 0x200
 _TANGENT_MM = 1e-10
+#: added to the widened limits: a truth exactly at the widened limit (a grid point) is not lost to rounding
+LIMIT_EPS_DEG = 1e-6
+#: gains of the continuity's alpha-beta filter on each finger's signed PIP flexion (per frame): the side is
+#: that of the flexion it predicts; a small rate gain keeps noise near 0 deg from flipping the side
+#: (bench/ik_ambiguity.py: 0.5 and 0.05 are right on 54% of hyperextended frames under 0.31 mm jitter, the
+#: previous two frames' extrapolation on 42%, frame by frame 26%)
+CONT_ALPHA = 0.5
+CONT_BETA = 0.05
 _NAN = float("nan")
 _DEG = 180.0 / math.pi
 _MISSING_NC = SENSOR_MISSING | NOT_COMPUTED
@@ -61,7 +69,7 @@ class ScalarIK:
         self.reach_tol = float(options.reach_tol_mm)
         self.qtol = float(options.quat_norm_tol)
         self.prior = options.pip_choice == "prior"
-        self.margin = float(options.prior_margin_deg)
+        self.margin = float(options.prior_margin_deg) + LIMIT_EPS_DEG
         self.amb_tol = float(options.ambiguity_tol_mm)
 
         def vec(a: np.ndarray) -> tuple[float, float, float]:
@@ -217,7 +225,7 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, prior, margin, at
         hz0, hz1, hz2 = a0 * e0 + a1 * e1 + a2 * e2, a3 * e0 + a4 * e1 + a5 * e2, a6 * e0 + a7 * e1 + a8 * e2
     for f in range(5):
         cs1 = cs2 = _NAN
-        if use_cs:  # this finger's history; forgotten unless its PIP is computed below
+        if use_cs:  # this finger's tracked flexion and rate; forgotten unless its PIP is computed below
             cs1, cs2 = CS[f, 0], CS[f, 1]
             CS[f, 0] = CS[f, 1] = _NAN
         b1, b2, r, l1, l2 = FC[f, 12], FC[f, 13], FC[f, 14], FC[f, 15], FC[f, 16]
@@ -348,8 +356,8 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, prior, margin, at
         ext = conflict  # the plane's rule: paper rule (4) in the T-D-M plane, the flexed side in the sensor's
         if prior:
             pred = _NAN
-            if cs1 == cs1:  # continuity: the flexion extrapolated from the last two frames
-                pred = 2.0 * cs1 - cs2 if cs2 == cs2 else cs1
+            if cs1 == cs1:  # continuity: the tracked flexion one frame on (alpha-beta filter, see below)
+                pred = cs1 + cs2
             if flex_ok != ext_ok:  # one is anatomically impossible
                 ext = ext_ok
             elif pred < 0.0 or pred > 0.0:
@@ -366,8 +374,14 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, prior, margin, at
             if amb > atol:
                 geo |= AMBIGUOUS
             if use_cs:
-                CS[f, 0] = -pip_deg if ext else pip_deg
-                CS[f, 1] = cs1
+                z = -pip_deg if ext else pip_deg
+                if pred == pred:  # alpha-beta update of the tracked flexion and its rate (deg, deg/frame)
+                    res_ = z - pred
+                    CS[f, 0] = pred + CONT_ALPHA * res_
+                    CS[f, 1] = cs2 + CONT_BETA * res_
+                else:
+                    CS[f, 0] = z
+                    CS[f, 1] = 0.0
         jpip = jf[ip] | geo
         jf[ip] = jpip
         EX[f] = excess if excess > 0.0 else 0.0  # noqa: FURB136  = max(0.0, excess) incl. NaN -> 0.0

@@ -14,9 +14,9 @@
   ``pip_choice="prior"`` (default) chooses by anatomy and continuity: a solution whose MCP/PIP/DIP
   flexion lies outside the anatomical limits (limits.py) widened by ``prior_margin_deg`` is impossible
   and loses; between two possible ones the caller's ``PipContinuity`` decides (live path: the side of the
-  PIP flexion extrapolated from the previous two frames: the subject's own motion outranks population
-  limits), else the one within the unwidened limits, else the plane's own rule (T-D-M plane: the
-  paper's rule; sensor plane: the flexed side).
+  PIP flexion tracked over the previous frames: the subject's own motion outranks population limits),
+  else the one within the unwidened limits, else the plane's own rule (T-D-M plane: the paper's rule;
+  sensor plane: the flexed side). bench/ik_ambiguity.py measures each rule.
   ``pip_choice="side_rule"`` is the previous versions' choice (paper rule in the T-D-M plane, flexed side
   in the sensor's plane and in the collinear fallback), kept for comparison (bench/ik_ambiguity.py).
   So on noise-free data the two planes agree only where no choice is needed; with ``side_rule`` the
@@ -217,24 +217,29 @@ for _j, _ss in enumerate(_JOINT_SENSORS):
 
 
 class PipContinuity:
-    """The live path's memory of each finger's PIP choice (for ``HandIK.solve``; one per stream of frames).
+    """The live path's memory of each finger's PIP (for ``HandIK.solve``; one per stream of frames).
 
-    ``signed_pip_deg`` (5, 2): the PIP flexion (deg, negative = hyperextended) reported for each finger in
-    the last two frames, NaN when unknown. When anatomy cannot decide between the two PIP solutions, the
-    one on the side of the flexion extrapolated from these two frames is taken (a finger straightening
-    through 0 deg into hyperextension continues there; the previous choice alone would bounce it back).
-    A finger whose PIP was not computed forgets its history. The caller owns it and calls ``reset`` at a
-    discontinuity (a new recording, a gap in the frames), so a replay of the same frames repeats it.
+    ``tracked`` (5, 2): per finger the tracked PIP flexion (deg, negative = hyperextended) and its rate
+    (deg per frame), NaN when unknown: an alpha-beta filter (_scalar.CONT_ALPHA, CONT_BETA) on the
+    flexion of the solutions reported. When both PIP solutions are anatomically possible, the one on the
+    side of the flexion it predicts for this frame is taken: a finger straightening through 0 deg into
+    hyperextension continues there (the previous choice alone would bounce it back), and noise near
+    0 deg (where the bend is ill-conditioned: 0.4 mm on MCP-DIP is ~8 deg at 10 deg) needs a sustained
+    trend to change sides. Limits: a finger that stops at exactly straight and bends back is taken to have
+    crossed (indistinguishable at the turn), and a wrong side is kept until that solution becomes
+    impossible; both stay flagged AMBIGUOUS. A finger whose PIP was not computed forgets its history.
+    The caller owns it and calls ``reset`` at a discontinuity (a new recording), so a replay of the same
+    frames repeats it.
     """
 
-    __slots__ = ("signed_pip_deg",)
+    __slots__ = ("tracked",)
 
     def __init__(self) -> None:
-        self.signed_pip_deg = np.full((5, 2), np.nan)
+        self.tracked = np.full((5, 2), np.nan)
 
     def reset(self) -> None:
         """Forget every finger's history."""
-        self.signed_pip_deg[:] = np.nan
+        self.tracked[:] = np.nan
 
 
 class HandIK:
@@ -297,7 +302,7 @@ class HandIK:
             valid = np.asarray(valid, dtype=bool)
             if valid.shape != (6,):
                 raise ValueError(f"valid: expected shape (6,), got {valid.shape}")
-        cs = None if continuity is None else continuity.signed_pip_deg
+        cs = None if continuity is None else continuity.tracked
         joints, dof, jflags, dflags, excess, amb = self._scalar.solve(pos, quat, valid, cs)
         cam = None if self.calibration is None else self.calibration.tracker_to_camera(joints)
         return IKFrame(joints, dof, jflags, dflags, excess, cam, amb)
@@ -442,7 +447,7 @@ class HandIK:
         rz = sf.rest_in_hand[:, :, 2]
         bu = tuple(hand_axes[0][c] * rz[:, 0] + hand_axes[1][c] * rz[:, 1] + hand_axes[2][c] * rz[:, 2] for c in range(3))
         ext_in, ext_ok, flex_in, flex_ok = _candidates_in_limits(
-            self.flexion_limits_deg, opt.prior_margin_deg, a, h, d, np.where(flip, -1.0, 1.0), b1, h_m,
+            self.flexion_limits_deg, opt.prior_margin_deg + _scalar.LIMIT_EPS_DEG, a, h, d, np.where(flip, -1.0, 1.0), b1, h_m,
             V.dot(bu, u), V.dot(bu, w), V.dot(bu, axis), V.dot(v1, u), V.dot(v1, w))  # fmt: skip
         if prior:
             # an impossible solution loses; then one within the limits beats one only within the widened limits;

@@ -162,7 +162,7 @@ def test_continuity_follows_a_finger_into_hyperextension(shape: HandShape) -> No
         assert np.abs(fr.joints_mm - fk.joints_mm[i]).max() < 1e-6, i
         np.testing.assert_array_equal(fr.joint_flags, batch.joint_flags[i])
         np.testing.assert_allclose(fr.pip_ambiguity_mm, batch.pip_ambiguity_mm[i], atol=1e-9, rtol=0)
-        np.testing.assert_allclose(state.signed_pip_deg[:, 0], dof[i, [dof_index(f, 3) for f in range(5)]], atol=1e-6)
+        np.testing.assert_allclose(state.tracked[:, 0], dof[i, [dof_index(f, 3) for f in range(5)]], atol=1.0)  # lag
         wrong_alone += int(np.count_nonzero(np.linalg.norm(batch.joints_mm[i, pips] - fk.joints_mm[i, pips], axis=-1) > 1.0))
     assert wrong_alone > 100
     assert np.count_nonzero(batch.joint_flags[:, pips] & AMB) > 500
@@ -171,7 +171,7 @@ def test_continuity_follows_a_finger_into_hyperextension(shape: HandShape) -> No
     alone = ik.solve(fk.sensor_positions_mm[i], fk.sensor_quaternions_wxyz[i])
     np.testing.assert_allclose(alone.joints_mm, batch.joints_mm[i], atol=1e-9, rtol=0)
     state.reset()
-    assert np.isnan(state.signed_pip_deg).all()
+    assert np.isnan(state.tracked).all()
     fresh = ik.solve(fk.sensor_positions_mm[i], fk.sensor_quaternions_wxyz[i], continuity=state)
     np.testing.assert_allclose(fresh.joints_mm, batch.joints_mm[i], atol=1e-9, rtol=0)
 
@@ -182,19 +182,19 @@ def test_continuity_forgets_a_finger_whose_pip_is_not_computed(shape: HandShape)
     state = PipContinuity()
     ik.solve(fk.sensor_positions_mm[0], fk.sensor_quaternions_wxyz[0], continuity=state)
     ik.solve(fk.sensor_positions_mm[1], fk.sensor_quaternions_wxyz[1], continuity=state)
-    assert np.isfinite(state.signed_pip_deg).all()
+    assert np.isfinite(state.tracked).all()
     valid = np.ones(6, bool)
     valid[2] = False
     fr = ik.solve(fk.sensor_positions_mm[2], fk.sensor_quaternions_wxyz[2], valid, continuity=state)
-    assert np.isnan(fr.pip_ambiguity_mm[2]) and np.isnan(state.signed_pip_deg[2]).all()
-    assert np.isfinite(np.delete(state.signed_pip_deg, 2, axis=0)).all()
+    assert np.isnan(fr.pip_ambiguity_mm[2]) and np.isnan(state.tracked[2]).all()
+    assert np.isfinite(np.delete(state.tracked, 2, axis=0)).all()
     # side_rule ignores the state (its choice is the rule)
     ik2 = HandIK(shape, options=IKOptions(pip_choice="side_rule"))
-    before = state.signed_pip_deg.copy()
+    before = state.tracked.copy()
     a = ik2.solve(fk.sensor_positions_mm[3], fk.sensor_quaternions_wxyz[3], continuity=state)
     b = ik2.solve(fk.sensor_positions_mm[3], fk.sensor_quaternions_wxyz[3])
     np.testing.assert_array_equal(a.joints_mm, b.joints_mm)
-    assert not np.array_equal(before, state.signed_pip_deg, equal_nan=True)  # still kept up to date
+    assert not np.array_equal(before, state.tracked, equal_nan=True)  # still kept up to date
 
 
 def test_compiled_kernel_with_continuity_bit_identical_to_its_python_source(shape: HandShape) -> None:

@@ -197,6 +197,6 @@ def test_annotations_carry_the_live_ik_pip_ambiguity(session) -> None:
         assert flagged == (a.pip_ambiguity_mm > 1.0).tolist()
         n_amb += sum(flagged)
     assert n_amb > 0  # the demo's thumb bends little: its mirror solution is possible
-    assert np.isfinite(proc.pip_continuity.signed_pip_deg).all()
+    assert np.isfinite(proc.pip_continuity.tracked).all()
     proc.reset()
-    assert np.isnan(proc.pip_continuity.signed_pip_deg).all()
+    assert np.isnan(proc.pip_continuity.tracked).all()
