@@ -56,10 +56,24 @@ _MISSING_NC = SENSOR_MISSING | NOT_COMPUTED
 _INVALID_NC = SENSOR_INVALID | NOT_COMPUTED
 
 
+def prior_constants(flexion_limits_deg: np.ndarray, margin_deg: float, b1_mm: np.ndarray) -> np.ndarray:
+    """(5, 8) per finger for the PIP choice: the MCP-flexion limits as bounds on the proximal bone's palmar
+    component times its length (b1 sin(limit): no asin per frame; +-inf where a limit is beyond +-90 deg),
+    within (lo, hi) and widened by ``margin_deg`` (lo, hi), then the PIP and DIP limits (lo, hi) in deg."""
+    lim = np.asarray(flexion_limits_deg, dtype=np.float64)
+    out = np.empty((5, 8))
+    for k, m in enumerate((0.0, margin_deg)):
+        lo, hi = lim[:, 0] - m, lim[:, 1] + m
+        out[:, 2 * k] = np.where(lo > -90.0, b1_mm * np.sin(np.deg2rad(np.maximum(lo, -90.0))), -np.inf)
+        out[:, 2 * k + 1] = np.where(hi < 90.0, b1_mm * np.sin(np.deg2rad(np.minimum(hi, 90.0))), np.inf)
+    out[:, 4:] = lim[:, 2:]
+    return out
+
+
 class ScalarIK:
     """Constants of one shape as Python floats (precomputed once), and the per-frame solve."""
 
-    def __init__(self, sf: ShapeFrames, options: IKOptions, flexion_limits_deg: np.ndarray) -> None:
+    def __init__(self, sf: ShapeFrames, options: IKOptions, prior: np.ndarray) -> None:
         self.mirror = float(sf.mirror)
         self.wrist = tuple(float(x) for x in sf.wrist_s6)
         self.hand_cols = tuple(tuple(float(sf.hand_in_s6[m, k]) for m in range(3)) for k in range(3))
@@ -83,11 +97,11 @@ class ScalarIK:
              tuple(tuple(float(sf.rest_in_hand[f, m, k]) for m in range(3)) for k in range(3)))
             for f in range(5)
         )  # fmt: skip
-        # the same constants as arrays for the kernel, then the prior's flexion limits (MCP, PIP, DIP lo/hi, deg)
+        # the same constants as arrays for the kernel, then the prior's limits (prior_constants)
         self._fc = np.array([[*fc[0], *fc[1], *fc[2], *fc[3], *fc[4:9], *(c for row in fc[9] for c in row),
-                              *np.asarray(flexion_limits_deg, dtype=np.float64)[f]]
+                              *np.asarray(prior, dtype=np.float64)[f]]
                              for f, fc in enumerate(self.fingers)], dtype=np.float64)  # fmt: skip
-        assert self._fc.shape == (5, 32)
+        assert self._fc.shape == (5, 34)
         self._pc = np.array([*self.wrist, *(c for col in self.hand_cols for c in col)], dtype=np.float64)
         self._nan63 = np.full(63, _NAN)
         self._nan31 = np.full(31, _NAN)
@@ -177,8 +191,8 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, prior, margin, at
                    J, jf, dof, df, EX, A, QS, AMB):
     """The flat per-frame solve (compiled by ``_compiled_kernel``; as plain Python when numba's JIT is off).
 
-    Inputs: P (6, 3), Q (6, 4), given (6,) bool, per-finger constants FC (5, 32) (the last 6: the prior's
-    flexion limits), palm constants PC (12,), options, the continuity state CS (5, 2) (read and updated
+    Inputs: P (6, 3), Q (6, 4), given (6,) bool, per-finger constants FC (5, 34) (the last 8:
+    prior_constants), palm constants PC (12,), options, the continuity state CS (5, 2) (read and updated
     when use_cs). Outputs (filled here; J, dof, EX, AMB pre-filled with NaN, jf, df with 0): flat joints
     J (63,), joint flags jf (21,), dof (31,) (wrist position only), dof flags df (31,) (without GIMBAL),
     reach excess EX (5,), per finger A (5, 10) the inputs of the five angles (yb0..2, xr0..2, PIP and DIP
@@ -342,22 +356,22 @@ def _kernel_source(P, Q, given, FC, PC, tdm, ctol, rtol, qtol, prior, margin, at
         dip_e = g0 * _DEG
         bq = aa * (bu0 * u0 + bu1 * u1 + bu2 * u2) - h_m * (bu0 * ax0 + bu1 * ax1 + bu2 * ax2)
         side = hh * (sw * (bu0 * w0 + bu1 * w1 + bu2 * w2))
-        g0 = (bq + side) / b1
-        mcp_f = math.asin(-1.0 if g0 < -1.0 else (1.0 if g0 > 1.0 else g0)) * _DEG
-        g0 = (bq - side) / b1
-        mcp_e = math.asin(-1.0 if g0 < -1.0 else (1.0 if g0 > 1.0 else g0)) * _DEG
-        lm0, lm1, lp0, lp1, ld0, ld1 = FC[f, 26], FC[f, 27], FC[f, 28], FC[f, 29], FC[f, 30], FC[f, 31]
-        flex_in = lm0 <= mcp_f <= lm1 and lp0 <= pip_deg <= lp1 and ld0 <= dip_f <= ld1
-        ext_in = lm0 <= mcp_e <= lm1 and lp0 <= -pip_deg <= lp1 and ld0 <= dip_e <= ld1
-        flex_ok = (lm0 - margin <= mcp_f <= lm1 + margin and lp0 - margin <= pip_deg <= lp1 + margin
-                   and ld0 - margin <= dip_f <= ld1 + margin)  # fmt: skip
-        ext_ok = (lm0 - margin <= mcp_e <= lm1 + margin and lp0 - margin <= -pip_deg <= lp1 + margin
-                  and ld0 - margin <= dip_e <= ld1 + margin)  # fmt: skip
+        yf = bq + side  # the proximal bone's palmar component times b1: MCP flexion via prior_constants
+        ye = bq - side
+        tl, th, tlw, thw = FC[f, 26], FC[f, 27], FC[f, 28], FC[f, 29]
+        lp0, lp1, ld0, ld1 = FC[f, 30], FC[f, 31], FC[f, 32], FC[f, 33]
+        # the largest excess over a PIP/DIP limit, as ik._candidates_in_limits computes it (all finite here)
+        e_f = max(lp0 - pip_deg, pip_deg - lp1, ld0 - dip_f, dip_f - ld1)
+        e_e = max(lp0 + pip_deg, -pip_deg - lp1, ld0 - dip_e, dip_e - ld1)
+        flex_in = e_f <= 0.0 and tl <= yf <= th
+        flex_ok = e_f <= margin and tlw <= yf <= thw
+        ext_in = e_e <= 0.0 and tl <= ye <= th
+        ext_ok = e_e <= margin and tlw <= ye <= thw
         ext = conflict  # the plane's rule: paper rule (4) in the T-D-M plane, the flexed side in the sensor's
+        pred = _NAN
+        if cs1 == cs1:  # continuity: the tracked flexion one frame on (alpha-beta filter, see below)
+            pred = cs1 + cs2
         if prior:
-            pred = _NAN
-            if cs1 == cs1:  # continuity: the tracked flexion one frame on (alpha-beta filter, see below)
-                pred = cs1 + cs2
             if flex_ok != ext_ok:  # one is anatomically impossible
                 ext = ext_ok
             elif pred < 0.0 or pred > 0.0:

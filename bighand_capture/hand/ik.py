@@ -216,6 +216,22 @@ for _j, _ss in enumerate(_JOINT_SENSORS):
     JOINT_SENSOR_DEPENDENCY[_j, list(_ss)] = True
 
 
+@dataclass(frozen=True)
+class _Rows:
+    """HandIK._const_rows: per-finger constants broadcast to (n, 5)."""
+
+    mcp_s6: V.Vec
+    v1: V.Vec
+    v2: V.Vec
+    v3: V.Vec
+    r: np.ndarray
+    l1: np.ndarray
+    minus_l2: np.ndarray
+    b1: np.ndarray
+    b2: np.ndarray
+    prior: np.ndarray  # (8, n, 5) _scalar.prior_constants
+
+
 class PipContinuity:
     """The live path's memory of each finger's PIP (for ``HandIK.solve``; one per stream of frames).
 
@@ -246,7 +262,8 @@ class HandIK:
     """IK for one subject's hand shape (and optionally a tracker->camera calibration).
 
     Construct once per session; ``solve`` per live frame, ``solve_batch`` for arrays of frames.
-    Thread-safe (no mutable state after construction; the continuity state is the caller's). The first construction in a process imports numba
+    Thread-safe (no mutable state after construction but a cache of constants; the continuity state is the
+    caller's). The first construction in a process imports numba
     and loads (or, after a code change, compiles) the per-frame kernel: ~0.8 s, so the first live frame
     does not pay it.
     """
@@ -277,7 +294,33 @@ class HandIK:
             raise ValueError(f"IKOptions.angle_limits_deg: expected {{finger: {{dof: (lo, hi)}}}} in deg ({exc})") from None
         if not np.all(self.flexion_limits_deg[:, 0::2] <= self.flexion_limits_deg[:, 1::2]):
             raise ValueError(f"IKOptions.angle_limits_deg: a (lo, hi) pair has lo > hi: {self.flexion_limits_deg.tolist()}")
-        self._scalar = ScalarIK(self.frames, self.options, self.flexion_limits_deg)
+        self._prior = _scalar.prior_constants(self.flexion_limits_deg, opt.prior_margin_deg + _scalar.LIMIT_EPS_DEG,
+                                              self.frames.bones[:, 0])  # fmt: skip
+        self._scalar = ScalarIK(self.frames, self.options, self._prior)
+        self._rows: dict[int, _Rows] = {}
+
+    def _const_rows(self, n: int) -> _Rows:
+        """The shape's per-finger constants as full (n, 5) arrays, kept for the last two batch sizes (the
+        chunk and a tail). An operation between an (n, 5) array and a (5,) row costs ~3x one between two
+        (n, 5) arrays (numpy's inner loop then runs over the 5 only); _solve does ~100 of them. Same values,
+        so the same results; ~11 MB for a chunk of 8192 frames."""
+        rows = self._rows.get(n)
+        if rows is None:
+            if len(self._rows) >= 2:
+                self._rows.pop(next(iter(self._rows)))
+            sf = self.frames
+
+            def full(row: np.ndarray) -> np.ndarray:
+                return np.ascontiguousarray(np.broadcast_to(row, (n, 5)))
+
+            def vec(a: np.ndarray) -> V.Vec:
+                return (full(a[:, 0]), full(a[:, 1]), full(a[:, 2]))
+
+            rows = self._rows[n] = _Rows(
+                mcp_s6=vec(sf.mcp_s6), v1=vec(sf.v1), v2=vec(sf.v2), v3=vec(sf.v3), r=full(sf.r), l1=full(sf.l1),
+                minus_l2=full(-sf.l2), b1=full(sf.bones[:, 0]), b2=full(sf.bones[:, 1]),
+                prior=np.ascontiguousarray(np.broadcast_to(self._prior.T[:, None, :], (8, n, 5))))  # fmt: skip
+        return rows
 
     # -- per frame -----------------------------------------------------------------------------------
     def solve(
@@ -381,21 +424,22 @@ class HandIK:
         r6 = V.quat_matrix(*q6)  # components (N, 1)
         t6 = (px[:, 5:6], py[:, 5:6], pz[:, 5:6])
         wrist = V.add(V.matvec(r6, tuple(sf.wrist_s6)), t6)  # (N, 1)
-        mcp = V.add(V.matvec(r6, (sf.mcp_s6[:, 0], sf.mcp_s6[:, 1], sf.mcp_s6[:, 2])), t6)  # (N, 5)
+        rows = self._const_rows(n)
+        mcp = V.add(V.matvec(r6, rows.mcp_s6), t6)  # (N, 5)
 
         # -- nails: TIP and DIP -------------------------------------------------------------------------
         rf = V.quat_matrix(qw[:, :5], qx[:, :5], qy[:, :5], qz[:, :5])  # components (N, 5)
-        v1 = V.matvec(rf, (sf.v1[:, 0], sf.v1[:, 1], sf.v1[:, 2]))
-        v2 = V.matvec(rf, (sf.v2[:, 0], sf.v2[:, 1], sf.v2[:, 2]))
-        x_sensor = V.matvec(rf, (sf.v3[:, 0], sf.v3[:, 1], sf.v3[:, 2]))  # flexion axis per the nail sensor
+        v1 = V.matvec(rf, rows.v1)
+        v2 = V.matvec(rf, rows.v2)
+        x_sensor = V.matvec(rf, rows.v3)  # flexion axis per the nail sensor
         loc = (px[:, :5], py[:, :5], pz[:, :5])
-        off = V.axpy(sf.r, v2, loc)
-        tip = V.axpy(sf.l1, v1, off)
-        dip = V.axpy(-sf.l2, v1, off)
+        off = V.axpy(rows.r, v2, loc)
+        tip = V.axpy(rows.l1, v1, off)
+        dip = V.axpy(rows.minus_l2, v1, off)
 
         # -- PIP: circle-circle in the finger plane ------------------------------------------------------
-        b1 = sf.bones[:, 0]
-        b2 = sf.bones[:, 1]
+        b1 = rows.b1
+        b2 = rows.b2
         md = V.sub(dip, mcp)
         c_tdm = V.cross(md, V.sub(tip, mcp))  # normal of plane T, D, M; |c| = |MD| * dist(T, line MD)
         d_md = V.norm(md)
@@ -440,36 +484,39 @@ class HandIK:
         # -- the two solutions m_in + a u +- h w: anatomy, then the plane's rule -------------------------
         # side_rule keeps the T-D-M orientation, whose +w is the extended side where the rule says so
         flip = side_conflict & (not prior)
-        # hand frame = S6 rotation @ the shape's hand frame (the same as hand_frame() of these joints); bu:
-        # each finger's rest z axis (palmar) in the input frame, for the MCP flexion of the two solutions
+        # hand frame = S6 rotation @ the shape's hand frame (the same as hand_frame() of these joints); its z
+        # (palmar) is every finger's rest z (kinematics: z0 = z), for the MCP flexion of the two solutions
         hs = sf.hand_in_s6
         hand_axes = tuple(V.matvec(r6, (hs[0, k], hs[1, k], hs[2, k])) for k in range(3))
-        rz = sf.rest_in_hand[:, :, 2]
-        bu = tuple(hand_axes[0][c] * rz[:, 0] + hand_axes[1][c] * rz[:, 1] + hand_axes[2][c] * rz[:, 2] for c in range(3))
+        bu = hand_axes[2]
         ext_in, ext_ok, flex_in, flex_ok = _candidates_in_limits(
-            self.flexion_limits_deg, opt.prior_margin_deg + _scalar.LIMIT_EPS_DEG, a, h, d, np.where(flip, -1.0, 1.0), b1, h_m,
+            rows.prior, opt.prior_margin_deg + _scalar.LIMIT_EPS_DEG, a, h, d,
+            1.0 if prior else np.where(flip, -1.0, 1.0), h_m,
             V.dot(bu, u), V.dot(bu, w), V.dot(bu, axis), V.dot(v1, u), V.dot(v1, w))  # fmt: skip
+        # (boolean algebra rather than np.where: several times faster on these (N, 5) arrays)
         if prior:
             # an impossible solution loses; then one within the limits beats one only within the widened limits;
             # then the plane's rule (the per-frame path consults its continuity before the limits)
-            choose_ext = np.where(flex_ok != ext_ok, ext_ok, np.where(flex_in != ext_in, ext_in, side_conflict))
+            d_ok, d_in = flex_ok ^ ext_ok, flex_in ^ ext_in
+            choose_ext = (d_ok & ext_ok) | (~d_ok & ((d_in & ext_in) | (~d_in & side_conflict)))
         else:
             choose_ext = flip
-        alt_ok = np.where(choose_ext, flex_ok, ext_ok)
-        chosen_ok = np.where(choose_ext, ext_ok, flex_ok)
-        ambiguity = np.where(alt_ok | ~chosen_ok, 2.0 * h, 0.0)
-        h_signed = np.where(choose_ext & prior, -h, h)
+        alt_ok = (choose_ext & flex_ok) | (~choose_ext & ext_ok)
+        chosen_ok = (choose_ext & ext_ok) | (~choose_ext & flex_ok)
+        ambiguity = (alt_ok | ~chosen_ok) * (2.0 * h)
+        h_signed = h * (1.0 - 2.0 * choose_ext) if prior else h  # -h exactly where the extended one is chosen
         pip = V.add(m_in, V.add(V.scale(u, a), V.scale(w, h_signed)))
 
         # -- flags -----------------------------------------------------------------------------------
+        # bool * flag bit rather than np.where(mask, bit, 0): the same words, ~10x faster on (N, 5) masks
         jflags = np.zeros((n, N_JOINTS), dtype=u32)
         nail_ok = usable[:, :5] & usable[:, PALM_SENSOR, None]
-        geo = np.where(collinear & (opt.pip_plane == "tdm"), u32(IKFlags.COLLINEAR), u32(0))
-        geo |= np.where(beyond, u32(IKFlags.BEYOND_REACH), u32(0))
-        geo |= np.where(too_close, u32(IKFlags.TOO_CLOSE), u32(0))
-        geo |= np.where(side_conflict, u32(IKFlags.SIDE_CONFLICT), u32(0))
-        geo |= np.where(too_close | beyond_fatal, u32(IKFlags.NOT_COMPUTED), u32(0))
-        geo |= np.where((ambiguity > opt.ambiguity_tol_mm) & ~(too_close | beyond_fatal), u32(IKFlags.AMBIGUOUS), u32(0))
+        geo = (collinear & (opt.pip_plane == "tdm")) * u32(IKFlags.COLLINEAR)
+        geo |= beyond * u32(IKFlags.BEYOND_REACH)
+        geo |= too_close * u32(IKFlags.TOO_CLOSE)
+        geo |= side_conflict * u32(IKFlags.SIDE_CONFLICT)
+        geo |= (too_close | beyond_fatal) * u32(IKFlags.NOT_COMPUTED)
+        geo |= ((ambiguity > opt.ambiguity_tol_mm) & ~(too_close | beyond_fatal)) * u32(IKFlags.AMBIGUOUS)
         if not all_usable:
             geo = np.where(nail_ok, geo, u32(0))  # geometry of garbage input means nothing
             missing = ~given
@@ -477,8 +524,8 @@ class HandIK:
             dep = JOINT_SENSOR_DEPENDENCY.T  # (6, 21)
             miss_j = (missing.astype(np.uint8) @ dep.astype(np.uint8)) > 0  # (N, 21): any needed sensor missing
             inval_j = (invalid.astype(np.uint8) @ dep.astype(np.uint8)) > 0
-            jflags |= np.where(miss_j, u32(IKFlags.SENSOR_MISSING | IKFlags.NOT_COMPUTED), u32(0))
-            jflags |= np.where(inval_j, u32(IKFlags.SENSOR_INVALID | IKFlags.NOT_COMPUTED), u32(0))
+            jflags |= miss_j * u32(IKFlags.SENSOR_MISSING | IKFlags.NOT_COMPUTED)
+            jflags |= inval_j * u32(IKFlags.SENSOR_INVALID | IKFlags.NOT_COMPUTED)
         jflags[:, PIP_SLICE] |= geo
         joints = np.empty((n, N_JOINTS, 3))
         for k in range(3):
@@ -520,13 +567,13 @@ class HandIK:
         chain = jflags[:, MCP_SLICE] | jflags[:, PIP_SLICE] | jflags[:, DIP_SLICE] | jflags[:, TIP_SLICE]  # (N, 5)
         fl = np.repeat(chain[:, :, None], 5, axis=2)  # (N, 5, 5)
         if gimbal.any():
-            g = np.where(gimbal, u32(IKFlags.GIMBAL), u32(0))
+            g = gimbal * u32(IKFlags.GIMBAL)
             fl[:, :, 0] |= g
             fl[:, :, 2] |= g
         dflags[:, 6:] = fl.reshape(n, 25)
         if any_bad:
             dof[:, 0:6] = np.where(dflags[:, 0:6] & u32(IKFlags.NOT_COMPUTED), np.nan, dof[:, 0:6])
-            dflags |= np.where(np.isnan(dof), u32(IKFlags.NOT_COMPUTED), u32(0))
+            dflags |= np.isnan(dof) * u32(IKFlags.NOT_COMPUTED)
 
         cam = None
         if self.calibration is not None:
@@ -535,42 +582,43 @@ class HandIK:
 
 
 def _wrap_pi(x: np.ndarray) -> np.ndarray:
-    """Angles in (-2 pi, 2 pi) -> (-pi, pi]."""
+    """Angles in (-2 pi, 2 pi) -> (-pi, pi] (untouched, and no work, when all are in range already)."""
+    if not (np.abs(x) > np.pi).any():
+        return x
     return np.where(x > np.pi, x - 2.0 * np.pi, np.where(x <= -np.pi, x + 2.0 * np.pi, x))
 
 
 def _candidates_in_limits(
-    lim: np.ndarray, margin: float, a: np.ndarray, h: np.ndarray, d: np.ndarray, sw: np.ndarray, b1: np.ndarray,
+    pc: np.ndarray, margin: float, a: np.ndarray, h: np.ndarray, d: np.ndarray, sw: np.ndarray | float,
     h_m: np.ndarray, bu_u: np.ndarray, bu_w: np.ndarray, bu_ax: np.ndarray, v1_u: np.ndarray, v1_w: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Whether each PIP solution's MCP, PIP and DIP flexion lie within the limits ``lim`` (5, 6) (``*_in``) and
-    within them widened by ``margin`` deg (``*_ok``: anatomically possible) -> (ext_in, ext_ok, flex_in, flex_ok).
+    """Whether each PIP solution's MCP, PIP and DIP flexion lie within the limits (``*_in``) and within them
+    widened by ``margin`` deg (``*_ok``: anatomically possible) -> (ext_in, ext_ok, flex_in, flex_ok).
 
-    In the finger plane, u along M' -> D and w_f = sw * w the normal towards the flexed side: the flexed
-    solution is M' + a u + h w_f, the extended one M' + a u - h w_f. Flexion turns a bone away from w_f, so a
-    bone's direction angle is atan2(-v.w_f, v.u): MCP->PIP at -+alpha = atan2(h, a), PIP->DIP at +-beta =
-    atan2(h, d - a); PIP flexion +-(alpha + beta), DIP flexion psi_d -+ beta (psi_d: the distal bone, V1);
-    MCP flexion asin of the proximal bone's palmar component (kinematics: Rx(flexion) tilts y towards z).
-    The same expressions, in the same order, as the per-frame kernel (_scalar.py).
+    ``pc``: _scalar.prior_constants as eight (N, 5) arrays (``HandIK._const_rows``). In the finger plane, u along M' -> D and w_f = sw * w the normal
+    towards the flexed side: the flexed solution is M' + a u + h w_f, the extended one M' + a u - h w_f.
+    Flexion turns a bone away from w_f, so a bone's direction angle is atan2(-v.w_f, v.u): MCP->PIP at
+    -+alpha = atan2(h, a), PIP->DIP at +-beta = atan2(h, d - a); PIP flexion +-(alpha + beta), DIP flexion
+    psi_d -+ beta (psi_d: the distal bone, V1); MCP flexion: asin of the proximal bone's palmar component
+    (kinematics: Rx(flexion) tilts y towards z), compared as that component times b1 with b1 sin(limit).
+    The same tests as the per-frame kernel (_scalar.py).
     """
     deg = 180.0 / np.pi
     alpha = np.arctan2(h, a)
     beta = np.arctan2(h, d - a)
     pip = (alpha + beta) * deg
     psi = np.arctan2(-(sw * v1_w), v1_u)
-    dip_f = _wrap_pi(psi - beta) * deg
-    dip_e = _wrap_pi(psi + beta) * deg
     base = a * bu_u - h_m * bu_ax
     side = h * (sw * bu_w)
-    mcp_f = np.arcsin(np.clip((base + side) / b1, -1.0, 1.0)) * deg
-    mcp_e = np.arcsin(np.clip((base - side) / b1, -1.0, 1.0)) * deg
-
-    def within(mcp: np.ndarray, p: np.ndarray, dp: np.ndarray, m: float) -> np.ndarray:
-        return ((mcp >= lim[:, 0] - m) & (mcp <= lim[:, 1] + m) & (p >= lim[:, 2] - m) & (p <= lim[:, 3] + m)
-                & (dp >= lim[:, 4] - m) & (dp <= lim[:, 5] + m))  # fmt: skip
-
-    return (within(mcp_e, -pip, dip_e, 0.0), within(mcp_e, -pip, dip_e, margin),
-            within(mcp_f, pip, dip_f, 0.0), within(mcp_f, pip, dip_f, margin))  # fmt: skip
+    tl, th, tlw, thw, lp0, lp1, ld0, ld1 = pc
+    out = []
+    for ext in (True, False):
+        dip = _wrap_pi(psi + beta if ext else psi - beta) * deg
+        e_pip = np.maximum(lp0 + pip, -pip - lp1) if ext else np.maximum(lp0 - pip, pip - lp1)
+        excess = np.maximum(e_pip, np.maximum(ld0 - dip, dip - ld1))
+        y = base - side if ext else base + side
+        out += [(excess <= 0.0) & (y >= tl) & (y <= th), (excess <= margin) & (y >= tlw) & (y <= thw)]
+    return out[0], out[1], out[2], out[3]
 
 
 def sensor_valid_mask(sensor_flags: np.ndarray | Sequence[int]) -> np.ndarray:

@@ -285,11 +285,19 @@ def finger_angles_soa(
     """
     rest = sf.rest_in_hand  # (5, 3, 3): rest[f, m, k] = component m (hand coords) of rest axis k
     hx, hy, hz = hand_axes
-    base = []
+    base: list[V.Vec] = []
+    # shape_frames' rest frames have z0 = the hand's z and x0, y0 in the palm plane: then the rest axes in
+    # the input frame need 12 products instead of 27 (the (N, 1) x (5,) products are ~5x a plain one)
+    planar = not rest[:, 2, :2].any() and bool(np.all(rest[:, :, 2] == (0.0, 0.0, 1.0)))
     for k in range(3):
         r0, r1, r2 = rest[:, 0, k], rest[:, 1, k], rest[:, 2, k]
-        base.append((hx[0] * r0 + hy[0] * r1 + hz[0] * r2, hx[1] * r0 + hy[1] * r1 + hz[1] * r2,
-                     hx[2] * r0 + hy[2] * r1 + hz[2] * r2))  # fmt: skip
+        if planar and k == 2:
+            base.append(hz)
+        elif planar:
+            base.append((hx[0] * r0 + hy[0] * r1, hx[1] * r0 + hy[1] * r1, hx[2] * r0 + hy[2] * r1))
+        else:
+            base.append((hx[0] * r0 + hy[0] * r1 + hz[0] * r2, hx[1] * r0 + hy[1] * r1 + hz[1] * r2,
+                         hx[2] * r0 + hy[2] * r1 + hz[2] * r2))  # fmt: skip
     ax_along = V.dot(axis, y_p)
     x_p = V.normalize(V.axpy(-ax_along, y_p, axis))
     yb0, yb1, yb2 = V.dot(base[0], y_p), V.dot(base[1], y_p), V.dot(base[2], y_p)
