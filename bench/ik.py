@@ -3,6 +3,8 @@
 Prints one JSON object:
   batched_frames_per_s   HandIK.solve_batch on 100k synthetic frames (best of 5 runs; median alongside)
   live_frame_us_p50/p99  HandIK.solve, one frame at a time (2000 frames after 200 warm-up)
+  *_cpu                  the same by this process's CPU time (process_time / thread_time): on the shared
+                         machine the wall-clock figures move with the other engineers' load, these much less
   noise                  sensor noise (trakSTAR spec 1.4 mm / 0.5 deg RMS; real resting-sensor jitter) -> mean/RMS
                          joint error (mm) per joint class and RMS angle errors (deg), for the paper's T-D-M
                          plane ("tdm") and the nail sensor's plane ("sensor")
@@ -38,22 +40,25 @@ def main() -> None:
     pos, quat = fk.sensor_positions_mm, fk.sensor_quaternions_wxyz
     valid = np.ones((n, 6), bool)
 
-    times = []
+    times, cpu = [], []
     for _ in range(5):  # best of 5 (timeit practice): the machine is shared, the minimum is the least disturbed
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = ik.solve_batch(pos, quat, valid)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     batched = n / float(np.min(times))
     batched_median = n / float(np.median(times))
     exact_err = float(np.abs(res.joints_mm - fk.joints_mm).max())
     exact_dof_err = float(np.abs(res.dof - dof).max())
 
-    lat = []
+    lat, lat_cpu = [], []
     for i in range(2200):
-        t0 = time.perf_counter_ns()
+        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
         ik.solve(pos[i], quat[i], valid[i])
         lat.append(time.perf_counter_ns() - t0)
+        lat_cpu.append(time.thread_time_ns() - c0)
     lat_us = np.array(lat[200:]) / 1000.0
+    lat_cpu_us = np.array(lat_cpu[200:]) / 1000.0
 
     m = 20_000
     # noise cases: the trakSTAR accuracy spec (what the brief asks for), and the jitter of a real resting
@@ -92,7 +97,8 @@ def main() -> None:
             entry["rms_finger_angle_error_deg"] = float(np.sqrt(np.nanmean(d_err**2)))
             entry["rms_pip_flexion_error_deg"] = float(np.sqrt(np.nanmean(d_err.reshape(m, 5, 5)[..., 3] ** 2)))
             pip_flags = r.joint_flags[:, list(PIP_IDX)]
-            for flag in (IKFlags.COLLINEAR, IKFlags.SIDE_CONFLICT, IKFlags.BEYOND_REACH, IKFlags.NOT_COMPUTED):
+            for flag in (IKFlags.COLLINEAR, IKFlags.SIDE_CONFLICT, IKFlags.BEYOND_REACH, IKFlags.NOT_COMPUTED,
+                         IKFlags.AMBIGUOUS):  # fmt: skip
                 entry[f"pip_{flag.name.lower()}_fraction"] = float(np.mean((pip_flags & flag) != 0))
             noise[case][plane] = entry
 
@@ -101,6 +107,8 @@ def main() -> None:
         "live_frame_us_p50": round(float(np.percentile(lat_us, 50)), 1),
         "live_frame_us_p99": round(float(np.percentile(lat_us, 99)), 1),
         "batched_frames_per_s_median": round(batched_median),
+        "batched_frames_per_s_cpu": round(n / float(np.min(cpu))),
+        "live_frame_us_p50_cpu": round(float(np.percentile(lat_cpu_us, 50)), 1),
         "batched_frames": n,
         "exact_max_joint_error_mm": exact_err,
         "exact_max_dof_error": exact_dof_err,

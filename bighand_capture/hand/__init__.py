@@ -3,8 +3,9 @@
 Public API (see each module):
   shape:      HandShape, HandShapeError, HandMeasurements, shape_from_measurements, load_hand_shape,
               measurements_template
-  ik:         HandIK (solve per frame, solve_batch), IKOptions, IKFlags, IKFrame, IKBatch, describe_flags,
-              sensor_valid_mask (driver SensorFlags -> validity mask)
+  ik:         HandIK (solve per frame, solve_batch), IKOptions, IKFlags, IKFrame, IKBatch, PipContinuity,
+              describe_flags, sensor_valid_mask (driver SensorFlags -> validity mask)
+  limits:     ANATOMICAL_LIMITS_DEG (the IK's prior and check_angle_limits)
   kinematics: forward_kinematics, ForwardResult, angles_from_joints, hand_frame, quat_to_matrix
   synthetic:  synthetic_dof, add_tracker_noise
   checks:     check_frame, joints_to_camera, project_joints, depth_consistency, check_angle_limits
@@ -17,6 +18,7 @@ from bighand_capture.hand.ik import (
     IKFlags,
     IKFrame,
     IKOptions,
+    PipContinuity,
     describe_flags,
     sensor_valid_mask,
     solve_ik,
@@ -47,6 +49,7 @@ __all__ = [
     "IKFlags",
     "IKFrame",
     "IKOptions",
+    "PipContinuity",
     "add_tracker_noise",
     "angles_from_joints",
     "describe_flags",
