@@ -19,9 +19,11 @@
   sensor plane: the flexed side). bench/ik_ambiguity.py measures each rule.
   ``pip_choice="side_rule"`` is the previous versions' choice (paper rule in the T-D-M plane, flexed side
   in the sensor's plane and in the collinear fallback), kept for comparison (bench/ik_ambiguity.py).
-  So on noise-free data the two planes agree only where no choice is needed; with ``side_rule`` the
-  sensor plane recovers a flexed PIP with a hyperextended DIP, the T-D-M plane a hyperextended PIP with
-  a straight DIP, neither a hyperextended PIP with a flexed DIP.
+  So ``pip_plane="sensor"`` gives the paper's answer on noise-free data only without hyperextension:
+  with ``side_rule`` the sensor plane gives the flexed solution whatever the truth, the T-D-M plane the
+  solution whose DIP is nearer straight (a flexed PIP unless its DIP is hyperextended past the middle
+  bone's angle to line MCP-DIP, a hyperextended one only with a DIP bent less than that angle); a
+  hyperextended PIP with a DIP bent more (PIP -5 deg, DIP +20 deg) neither recovers.
 - Ambiguity is always reported, whatever the rule: ``pip_ambiguity_mm`` (per finger) is the distance
   from the reported PIP to the other solution when that one is anatomically possible (within the limits
   widened by ``prior_margin_deg``), 0 when it is not (or the finger is straight), and the PIP carries
@@ -306,8 +308,6 @@ class HandIK:
         so the same results; ~11 MB for a chunk of 8192 frames."""
         rows = self._rows.get(n)
         if rows is None:
-            if len(self._rows) >= 2:
-                self._rows.pop(next(iter(self._rows)))
             sf = self.frames
 
             def full(row: np.ndarray) -> np.ndarray:
@@ -316,10 +316,13 @@ class HandIK:
             def vec(a: np.ndarray) -> V.Vec:
                 return (full(a[:, 0]), full(a[:, 1]), full(a[:, 2]))
 
-            rows = self._rows[n] = _Rows(
+            rows = _Rows(
                 mcp_s6=vec(sf.mcp_s6), v1=vec(sf.v1), v2=vec(sf.v2), v3=vec(sf.v3), r=full(sf.r), l1=full(sf.l1),
                 minus_l2=full(-sf.l2), b1=full(sf.bones[:, 0]), b2=full(sf.bones[:, 1]),
                 prior=np.ascontiguousarray(np.broadcast_to(self._prior.T[:, None, :], (8, n, 5))))  # fmt: skip
+            kept = dict(self._rows) if len(self._rows) < 2 else {}
+            kept[n] = rows
+            self._rows = kept  # one assignment: another thread sees the old or the new dict, never a half-made one
         return rows
 
     # -- per frame -----------------------------------------------------------------------------------
