@@ -17,6 +17,21 @@ Layout::
     inliers = [true, ...]
     method = "..."
     warnings = [...]
+    [timing]                     # optional (files before it: no latency, camera_latency_us reads as 0)
+    camera_latency_us = 12003.5  # what the camera clock subtracts from a frame's mapped time (see below)
+    tracker_latency_us = 1200.0  # the tracker latency it was measured against
+    ci95_us = [11850.0, 12160.0] # 95 % interval (bootstrap over segments)
+    offset_us = 12003.5          # the offset measured in the recording (camera_latency_us - recorded_camera_latency_us)
+    recorded_camera_latency_us = 0.0  # the camera latency the recording's frames were mapped with
+    peak_r = 0.997               # stage A: speed-norm cross-correlation peak, its sharpness (1/ms^2)
+    peak_sharpness_per_ms2 = 0.0003
+    residual_before_px = 3.1     # reprojection RMS of the best pose without / with the latency
+    residual_after_px = 1.1
+    method = "..."
+    recording = "path"           # the waving recording, its sha256, the probe, when
+    recording_sha256 = "..."
+    sensor = "S2 (unit 0, port 1)"
+    created_utc = "..."
     [provenance]
     created_utc = "2026-12-14T05:00:00Z"
     software = "bighand-capture 0.1.0"
@@ -89,6 +104,84 @@ class Provenance:
     frames_rejected: str = ""  # "reason: n, ..." for every frame not used
 
 
+NO_TIMING_NOTE = ("the calibration file has no [timing] table (no latency calibration): camera latency 0 us; "
+                  "annotations of moving hands are off by the uncalibrated latency (1 mm per ms at 1 m/s): run "
+                  "`bighand-capture calibrate latency`")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TimingCalibration:
+    """The camera-tracker latency measured from a waving recording (``calibration.latency``), with provenance.
+
+    ``camera_latency_us``: the camera latency the camera clock subtracts from a frame's mapped time (the
+    clock's ``latency_ns``) so that the frame's capture time marks what its image shows, measured against
+    tracker capture times computed with ``tracker_latency_us``. Applied with another tracker latency, the
+    difference is added (only the two latencies' difference is observable): see ``camera_latency_ns``.
+    """
+
+    camera_latency_us: float
+    tracker_latency_us: float = 0.0
+    ci95_us: tuple[float, float] = (math.nan, math.nan)
+    offset_us: float = math.nan
+    recorded_camera_latency_us: float = 0.0
+    peak_r: float = math.nan
+    peak_sharpness_per_ms2: float = math.nan
+    residual_before_px: float = math.nan
+    residual_after_px: float = math.nan
+    method: str = ""
+    recording: str = ""
+    recording_sha256: str = ""
+    sensor: str = ""
+    created_utc: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("camera_latency_us", "tracker_latency_us", "recorded_camera_latency_us"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and abs(v) <= 1e6):
+                raise CalibrationFileError(f"timing.{name}", f"expected a finite number of us within +-1 s, got {v!r}")
+        if len(self.ci95_us) != 2:
+            raise CalibrationFileError("timing.ci95_us", f"expected [low, high], got {list(self.ci95_us)}")
+
+    def camera_latency_ns(self, tracker_latency_us: float) -> int:
+        """The camera latency (ns) to use with a tracker latency of ``tracker_latency_us``."""
+        return int(round((self.camera_latency_us + (tracker_latency_us - self.tracker_latency_us)) * 1000.0))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [timing] table (figures not measured, NaN, are left out and read back as NaN)."""
+        d = asdict(self)
+        d["ci95_us"] = [float(x) for x in self.ci95_us]
+        if not all(math.isfinite(x) for x in self.ci95_us):
+            del d["ci95_us"]
+        return {k: v for k, v in d.items() if not (isinstance(v, float) and not math.isfinite(v))}
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any], source: str | Path | None = None) -> TimingCalibration:
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(doc) - known)
+        if unknown:
+            raise CalibrationFileError(f"timing.{unknown[0]}", f"unknown key (allowed: {', '.join(sorted(known))})", source)
+        if "camera_latency_us" not in doc:
+            raise CalibrationFileError("timing.camera_latency_us", "required in a [timing] table", source)
+        kw: dict[str, Any] = {}
+        for k, v in doc.items():
+            if k in ("method", "recording", "recording_sha256", "sensor", "created_utc"):
+                kw[k] = str(v)
+            elif k == "ci95_us":
+                if not isinstance(v, list) or len(v) != 2 or not all(isinstance(x, int | float) for x in v):
+                    raise CalibrationFileError("timing.ci95_us", f"expected [low, high] in us, got {v!r}", source)
+                kw[k] = (float(v[0]), float(v[1]))
+            else:
+                if isinstance(v, bool) or not isinstance(v, int | float):
+                    raise CalibrationFileError(f"timing.{k}", f"expected a number, got {v!r}", source)
+                kw[k] = float(v)
+        try:
+            return cls(**kw)
+        except CalibrationFileError as exc:
+            if source is None:
+                raise
+            raise CalibrationFileError(exc.field, str(exc).split(": ", 1)[1], source) from None
+
+
 @dataclass(frozen=True)
 class Calibration:
     """Tracker -> camera rigid transform (mm) with intrinsics, quality and provenance."""
@@ -102,6 +195,16 @@ class Calibration:
     method: str = ""
     warnings: tuple[str, ...] = ()
     provenance: Provenance = field(default_factory=Provenance)
+    timing: TimingCalibration | None = None  # None: a file without [timing] (latency 0, ``timing_note``)
+
+    @property
+    def timing_note(self) -> str:
+        """Why the latency is 0 ('' when the file has a latency calibration)."""
+        return "" if self.timing is not None else NO_TIMING_NOTE
+
+    def camera_latency_ns(self, tracker_latency_us: float) -> int:
+        """The calibrated camera latency (ns) for a tracker latency of ``tracker_latency_us`` (0 without [timing])."""
+        return 0 if self.timing is None else self.timing.camera_latency_ns(tracker_latency_us)
 
     def __post_init__(self) -> None:
         r = np.asarray(self.rotation, dtype=np.float64)
@@ -167,6 +270,7 @@ class Calibration:
                 "method": self.method,
                 "warnings": list(self.warnings),
             },
+            **({"timing": self.timing.to_dict()} if self.timing is not None else {}),
             "provenance": asdict(self.provenance),
         }
 
@@ -212,8 +316,13 @@ class Calibration:
             trans = np.asarray(need(ext, "translation_mm", "tracker_to_camera."), dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise CalibrationFileError("tracker_to_camera", f"expected numbers: {exc}", source) from None
+        timing_doc = doc.get("timing")
+        if timing_doc is not None and not isinstance(timing_doc, Mapping):
+            raise CalibrationFileError("timing", f"expected a table, got {timing_doc!r}", source)
+        timing = TimingCalibration.from_dict(timing_doc, source) if timing_doc is not None else None
         try:
             return cls(
+                timing=timing,
                 rotation=rot,
                 translation_mm=trans,
                 intrinsics=intr,

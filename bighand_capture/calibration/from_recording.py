@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from bighand_capture.calibration.correspondences import CorrespondenceCollector, Correspondences
+from bighand_capture.calibration.latency import BLOB_BAND_MM, WavingData, probe_blob
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.codecs import DepthCodecError, decode_depth
 from bighand_capture.recording.reader import RecordingError, RecordingReader
@@ -116,28 +117,22 @@ class _Frame:
     height: int
 
 
-def collect_from_recording(
-    paths: Path | str | Sequence[Path | str],
-    sensor: str,
-    *,
-    collector: CorrespondenceCollector | None = None,
-    bound_ns: int = PAIRING_BOUND_NS,
-    image_size: tuple[int, int] | None = None,
-    progress: Callable[[str, int, int | None], None] | None = None,
-) -> RecordingCollection:
-    """Pair every depth frame of a recording with the probe sensor's position and collect correspondences.
 
-    ``paths``: one file (its rotated set is read too) or the files. ``sensor``: ``S1``..``S6`` or
-    ``UNIT:PORT``. ``image_size`` (width, height): the intrinsics' image size; frames of another size are
-    rejected (the intrinsics would not describe them). ``progress(phase, done, total)`` is called now and then (phase "scan" then "images").
-    Raises ``RecordingCollectionError`` (no such sensor / no samples of it / no depth channel) and
-    ``RecordingError`` / ``FileNotFoundError`` for files that are not recordings.
-    """
-    reader = RecordingReader(paths)
-    col = collector if collector is not None else CorrespondenceCollector()
-    probe = resolve_sensor(sensor, dict(reader.read_session().config))
+@dataclass
+class _Scanned:
+    """Pass 1 over a recording: the probe's records (sorted by arrival) and every frame's metadata."""
 
-    # ---- pass 1: probe samples + depth metadata (no images)
+    rec_cap: np.ndarray
+    rec_arr: np.ndarray
+    rec_pos: np.ndarray
+    healthy: np.ndarray
+    frames: list[_Frame]
+    rec_intr: tuple[float, float, float, float] | None
+    rec_size: tuple[int, int] | None
+
+
+def _scan(reader: RecordingReader, probe: ProbeSensor, progress: Callable[[str, int, int | None], None] | None) -> _Scanned:
+    """Read the probe's tracker samples and the depth metadata (no images); refuse a recording without them."""
     t_cap: list[np.ndarray] = []
     t_arr: list[np.ndarray] = []
     pos: list[np.ndarray] = []
@@ -187,10 +182,40 @@ def collect_from_recording(
     rec_flags = np.concatenate(flg)
     healthy = (rec_flags & int(UNHEALTHY_FLAGS)) == 0  # SensorFlags.unhealthy, vectorised
 
+    order = np.argsort(rec_arr, kind="stable")
+    return _Scanned(rec_cap[order], rec_arr[order], rec_pos[order], healthy[order], frames, rec_intr, rec_size)
+
+
+def collect_from_recording(
+    paths: Path | str | Sequence[Path | str],
+    sensor: str,
+    *,
+    collector: CorrespondenceCollector | None = None,
+    bound_ns: int = PAIRING_BOUND_NS,
+    image_size: tuple[int, int] | None = None,
+    progress: Callable[[str, int, int | None], None] | None = None,
+    frame_shift_ns: float = 0.0,
+) -> RecordingCollection:
+    """Pair every depth frame of a recording with the probe sensor's position and collect correspondences.
+
+    ``paths``: one file (its rotated set is read too) or the files. ``sensor``: ``S1``..``S6`` or
+    ``UNIT:PORT``. ``image_size`` (width, height): the intrinsics' image size; frames of another size are
+    rejected (the intrinsics would not describe them). ``progress(phase, done, total)`` is called now and then (phase "scan" then "images").
+    ``frame_shift_ns``: the camera latency offset measured in this recording (``calibration.latency``):
+    each frame is paired at its capture time minus it, the instant its image shows.
+    Raises ``RecordingCollectionError`` (no such sensor / no samples of it / no depth channel) and
+    ``RecordingError`` / ``FileNotFoundError`` for files that are not recordings.
+    """
+    reader = RecordingReader(paths)
+    col = collector if collector is not None else CorrespondenceCollector()
+    probe = resolve_sensor(sensor, dict(reader.read_session().config))
+    sc = _scan(reader, probe, progress)
+    frames = sc.frames
+    rec_cap, rec_arr, rec_pos, healthy = sc.rec_cap, sc.rec_arr, sc.rec_pos, sc.healthy
+    rec_intr, rec_size = sc.rec_intr, sc.rec_size
+
     # ---- pairing: the live synchroniser's rule, fed in arrival order (records: read arrival; frames: host_ns)
     sync = Synchroniser([probe.name], bound_ns=bound_ns, mode="nearest")
-    order = np.argsort(rec_arr, kind="stable")
-    rec_cap, rec_arr, rec_pos, healthy = rec_cap[order], rec_arr[order], rec_pos[order], healthy[order]
     quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(rec_cap), 1))  # orientation is not used by the calibration
     frame_order = sorted(range(len(frames)), key=lambda i: frames[i].host_ns)
     results: dict[int, Any] = {}
@@ -204,7 +229,7 @@ def collect_from_recording(
             r = end
             for res in sync.poll(int(rec_arr[r - 1])):
                 results[res.frame_id] = res
-        sync.add_frame(i, f.capture_ns)
+        sync.add_frame(i, f.capture_ns - int(frame_shift_ns))
         for res in sync.poll(f.host_ns):
             results[res.frame_id] = res
     while r < len(rec_cap):
@@ -226,34 +251,19 @@ def collect_from_recording(
             rejected["sync: undecided"] += 1
         elif not res.paired:
             rejected[f"sync: {SyncStatus(res.status).name.lower()}"] += 1
-        elif f.flags & int(FrameFlags.CORRUPT):
-            rejected["depth frame flagged corrupt"] += 1
-        elif image_size is not None and (f.width, f.height) != tuple(image_size):
-            rejected[f"depth frame {f.width}x{f.height}, intrinsics {image_size[0]}x{image_size[1]}"] += 1
+        elif (why := _unusable(f, image_size)) is not None:
+            rejected[why] += 1
         else:
             wanted[f.key] = (i, res.positions_mm[0].copy())
     n_wanted = len(wanted)
     done = 0
-    seen: set[tuple[Path, int]] = set()
-    for topic, log_time, data, path in reader.iter_encoded({S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH}):
-        key = (path, log_time)
-        if key not in wanted or key in seen:
-            continue
-        seen.add(key)
+    for key, depth in _images(reader, wanted, rejected):
         i, position = wanted[key]
         f = frames[i]
-        try:
-            depth = _decode_image(topic, data)
-        except (DepthCodecError, RecordingError, ValueError):  # e.g. a salvaged, cut message: count, go on
-            rejected["depth image undecodable"] += 1
-            continue
         col.add(position, depth, f.depth_scale_m, label=f"frame {f.sequence} {probe.name}")
         done += 1
         if progress is not None and (done % 16 == 0 or done == n_wanted):
             progress("images", done, n_wanted)
-    missing = n_wanted - len(seen)
-    if missing:
-        rejected["depth image missing"] += missing
     for reason, n in col.rejected.items():
         rejected[reason] += n
     corr = col.correspondences()
@@ -262,6 +272,35 @@ def collect_from_recording(
         frames_used=len(corr), rejected=rejected, probe_records=len(rec_cap),
         integrity_problems=tuple(reader.problems()), recorded_intrinsics=rec_intr, recorded_size=rec_size,
     )  # fmt: skip
+
+
+def _unusable(f: _Frame, image_size: tuple[int, int] | None) -> str | None:
+    """Why a frame's image cannot be used (corrupt, another size than the intrinsics'), or None."""
+    if f.flags & int(FrameFlags.CORRUPT):
+        return "depth frame flagged corrupt"
+    if image_size is not None and (f.width, f.height) != tuple(image_size):
+        return f"depth frame {f.width}x{f.height}, intrinsics {image_size[0]}x{image_size[1]}"
+    return None
+
+
+def _images(reader: RecordingReader, wanted: Collection[tuple[Path, int]],
+            rejected: Counter[str]) -> Iterator[tuple[tuple[Path, int], np.ndarray]]:  # fmt: skip
+    """(frame key, decoded image) of each wanted frame, once, in file order; undecodable and missing images
+    are counted in ``rejected`` (a salvaged, cut message: counted, the rest goes on)."""
+    seen: set[tuple[Path, int]] = set()
+    for topic, log_time, data, path in reader.iter_encoded({S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH}):
+        key = (path, log_time)
+        if key not in wanted or key in seen:
+            continue
+        seen.add(key)
+        try:
+            depth = _decode_image(topic, data)
+        except (DepthCodecError, RecordingError, ValueError):
+            rejected["depth image undecodable"] += 1
+            continue
+        yield key, depth
+    if len(wanted) > len(seen):
+        rejected["depth image missing"] += len(wanted) - len(seen)
 
 
 def _decode_image(topic: str, data: bytes) -> np.ndarray:
@@ -287,3 +326,108 @@ def sha256_files(paths: Sequence[Path]) -> str:
     if len(out) == 1:
         return out[0]
     return "; ".join(f"{p.name}:{d}" for p, d in zip(paths, out, strict=True))
+
+
+@dataclass
+class WavingRecording:
+    """What ``read_waving_data`` found: the latency input, the probe, and the account of every frame."""
+
+    data: WavingData
+    sensor: ProbeSensor
+    paths: tuple[Path, ...]
+    rejected: Counter[str] = field(default_factory=Counter)  # frames without a usable blob, by reason
+    integrity_problems: tuple[str, ...] = ()
+    recorded_camera_latency_us: float = 0.0  # what the recording's frames were mapped with
+    recorded_tracker_latency_us: float = 0.0
+    recorded_latency_source: str = ""
+
+    def rejected_text(self) -> str:
+        """``reason: n, reason: n`` (largest first), or ``none``."""
+        return ", ".join(f"{k}: {v}" for k, v in self.rejected.most_common()) or "none"
+
+
+def recorded_latencies_us(session: Any) -> tuple[float, float, str]:
+    """(camera latency, tracker latency, where the camera one came from) a recording was mapped with.
+
+    ``session``: the recording's ``writer.SessionInfo``. The camera latency is the configuration's
+    explicit ``camera.latency_us`` when it set one, else the attached calibration's [timing] latency, else 0.
+    """
+    cfg = session.config
+
+    def number(key: str) -> float | None:
+        v = cfg.get(key)
+        if v in (None, "", "None"):
+            return None
+        try:
+            return float(v)
+        except ValueError:
+            raise RecordingCollectionError(f"the recording's config.{key} = {v!r} is not a number") from None
+
+    tracker_us = number("tracker.latency_us") or 0.0
+    cam_us = number("camera.latency_us")
+    if cam_us is not None:
+        return cam_us, tracker_us, "the recording's configuration (camera.latency_us)"
+    for name, _media, data in session.attachments:
+        if name == "calibration.toml":
+            import tomllib
+
+            from bighand_capture.calibration.file import Calibration, CalibrationFileError
+
+            try:
+                cal = Calibration.from_dict(tomllib.loads(data.decode()), source="calibration.toml attachment")
+            except (CalibrationFileError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise RecordingCollectionError(f"the recording's calibration.toml attachment: {exc}") from None
+            if cal.timing is None:
+                return 0.0, tracker_us, "the recording's calibration (no [timing]: 0)"
+            return cal.camera_latency_ns(tracker_us) / 1000.0, tracker_us, "the recording's calibration.toml [timing]"
+    return 0.0, tracker_us, "none recorded (0)"
+
+
+def read_waving_data(
+    paths: Path | str | Sequence[Path | str],
+    sensor: str,
+    *,
+    image_size: tuple[int, int] | None = None,
+    band_mm: float = BLOB_BAND_MM,
+    min_pixels: int = 4,
+    progress: Callable[[str, int, int | None], None] | None = None,
+) -> WavingRecording:
+    """The latency calibration's input from a recording: every healthy probe record, every frame's blob.
+
+    The blob is the nearest one within ``band_mm`` (``latency.probe_blob``); a frame whose blob touches the
+    image border, or that is corrupt, of another size than ``image_size``, undecodable or without a blob, gets
+    none (NaN) and is counted with its reason. Raises like ``collect_from_recording``.
+    """
+    reader = RecordingReader(paths)
+    session = reader.read_session()
+    probe = resolve_sensor(sensor, dict(session.config))
+    sc = _scan(reader, probe, progress)
+    cam_us, trk_us, source = recorded_latencies_us(session)
+    frames = sc.frames
+    index = {f.key: i for i, f in enumerate(frames)}
+    uv = np.full((len(frames), 2), np.nan)
+    depth_mm = np.full(len(frames), np.nan)
+    rejected: Counter[str] = Counter()
+    wanted = set()
+    for f in frames:
+        why = _unusable(f, image_size)
+        if why is not None:
+            rejected[why] += 1
+        else:
+            wanted.add(f.key)
+    for n, (key, depth) in enumerate(_images(reader, wanted, rejected), start=1):
+        i = index[key]
+        blob = probe_blob(depth, frames[i].depth_scale_m, band_mm=band_mm, min_pixels=min_pixels)
+        if isinstance(blob, str):
+            rejected[blob] += 1
+        else:
+            uv[i] = blob[:2]
+            depth_mm[i] = blob[2]
+        if progress is not None and n % 16 == 0:
+            progress("images", n, len(wanted))
+    healthy = sc.healthy
+    data = WavingData(sc.rec_cap[healthy], sc.rec_pos[healthy], np.array([f.capture_ns for f in frames], dtype=np.int64),
+                      uv, depth_mm)  # fmt: skip
+    return WavingRecording(data=data, sensor=probe, paths=tuple(reader.paths), rejected=rejected,
+                           integrity_problems=tuple(reader.problems()), recorded_camera_latency_us=cam_us,
+                           recorded_tracker_latency_us=trk_us, recorded_latency_source=source)  # fmt: skip

@@ -7,6 +7,9 @@ import json
 import re
 import shlex
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Self
 
@@ -71,7 +74,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser("calibrate", help="tracker->camera calibration by PnP",
                               description=DESCRIPTION, epilog=EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    src = p.add_mutually_exclusive_group(required=True)
+    src = p.add_mutually_exclusive_group()  # one of them is required unless `calibrate latency` (checked)
     src.add_argument("--correspondences", type=Path, metavar="CSV",
                      help="3D sensor positions (tracker frame, mm) and image points (px)")  # fmt: skip
     src.add_argument("--from-recording", type=Path, metavar="FILE.mcap",
@@ -82,9 +85,14 @@ def register(subparsers: Any) -> None:
     p.add_argument("--save-correspondences", type=Path, metavar="CSV",
                    help="with --from-recording: also write the collected correspondences as CSV")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.add_argument("--intrinsics", required=True, metavar="FILE|PRESET",
-                   help=f"depth camera intrinsics file, or a preset: {', '.join(PRESETS)}")  # fmt: skip
-    p.add_argument("-o", "--output", type=Path, required=True, metavar="FILE", help="calibration TOML to write")
+    p.add_argument("--intrinsics", metavar="FILE|PRESET",
+                   help=f"(required) depth camera intrinsics file, or a preset: {', '.join(PRESETS)}")  # fmt: skip
+    p.add_argument("-o", "--output", type=Path, metavar="FILE", help="(required) calibration TOML to write")
+    p.add_argument("--no-latency", action="store_true",
+                   help="with --from-recording: do not estimate the camera latency first (pair frames at their "
+                        "recorded times; the file gets no [timing])")  # fmt: skip
+    p.add_argument("--bootstrap", type=int, default=200, metavar="N",
+                   help="with --from-recording: bootstrap draws for the latency's 95%% interval (default 200)")  # fmt: skip
     p.add_argument("--threshold-px", type=float, default=5.0,
                    help="reprojection error above which a point is an outlier (default 5 px)")  # fmt: skip
     p.add_argument("--max-rms-px", type=float, default=3.0,
@@ -97,6 +105,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--json", action="store_true", help="print the result summary as JSON")
     p.set_defaults(func=cmd_calibrate)
+    sub = p.add_subparsers(dest="calibrate_action", metavar="latency")
+    from bighand_capture.cli.calibrate_latency import register_latency
+
+    register_latency(sub)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -109,8 +121,17 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except IntrinsicsError as exc:
         raise CliError(str(exc)) from None
     collected: RecordingCollection | None = None
+    timing = None
     if args.from_recording is not None:
-        collected = _collect(args, intr)
+        from bighand_capture.cli.calibrate_latency import estimate_from_recording, timing_calibration
+
+        shift_ns = 0.0
+        if not args.no_latency:
+            waving, lat = estimate_from_recording(args.from_recording, args.sensor, intr, seed=args.seed,
+                                                  n_bootstrap=args.bootstrap, progress=not args.no_progress)  # fmt: skip
+            shift_ns = lat.offset_ns
+            timing = timing_calibration(waving, lat, args.from_recording)
+        collected = _collect(args, intr, shift_ns)
         corr = collected.correspondences
     else:
         try:
@@ -125,6 +146,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     summary = _summary(res, corr.labels, intr.name or str(args.intrinsics))
     if collected is not None:
         summary["recording"] = _collection_summary(collected)
+    if timing is not None:
+        summary["latency"] = {"camera_latency_us": round(timing.camera_latency_us, 1), "offset_us": round(timing.offset_us, 1),
+                              "ci95_us": [round(x, 1) for x in timing.ci95_us],
+                              "recorded_camera_latency_us": timing.recorded_camera_latency_us,
+                              "residual_before_px": round(timing.residual_before_px, 3),
+                              "residual_after_px": round(timing.residual_after_px, 3)}  # fmt: skip
     if res.rms_px > args.max_rms_px:
         _print(summary, args.json)
         raise CliError(f"calibration refused: inlier RMS {res.rms_px:.2f} px exceeds --max-rms-px "
@@ -156,7 +183,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             frames_used=str(collected.frames_used),
             frames_rejected=collected.rejected_text(),
         )
-    cal = Calibration.from_pnp(res, intr, prov)
+    cal = replace(Calibration.from_pnp(res, intr, prov), timing=timing)
     try:
         cal.save(args.output)
     except OSError as exc:
@@ -166,22 +193,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _collect(args: argparse.Namespace, intr: Intrinsics) -> RecordingCollection:
+def _collect(args: argparse.Namespace, intr: Intrinsics, frame_shift_ns: float = 0.0) -> RecordingCollection:
     """Collect the correspondences from the recording (progress on stderr); refuse too few usable frames."""
-    from bighand_capture.calibration.from_recording import RecordingCollectionError, collect_from_recording
-    from bighand_capture.recording.reader import RecordingError
+    from bighand_capture.calibration.from_recording import collect_from_recording
 
-    if not args.from_recording.is_file():
-        raise CliError(f"{args.from_recording}: recording not found")
     collector = CorrespondenceCollector(reject_border_blobs=True)
-    try:
-        with _Progress(enabled=not args.no_progress) as progress:
-            collected = collect_from_recording(args.from_recording, args.sensor, collector=collector,
-                                               image_size=(intr.width, intr.height), progress=progress.update)  # fmt: skip
-    except RecordingCollectionError as exc:
-        raise CliError(str(exc)) from None
-    except (RecordingError, OSError) as exc:
-        raise CliError(f"{args.from_recording}: cannot read the recording: {exc}") from None
+    with reading_recording(args.from_recording, not args.no_progress) as progress:
+        collected = collect_from_recording(args.from_recording, args.sensor, collector=collector,
+                                           image_size=(intr.width, intr.height), progress=progress.update,
+                                           frame_shift_ns=frame_shift_ns)  # fmt: skip
     for problem in collected.integrity_problems:
         print(f"warning: {problem}", file=sys.stderr)
     mismatch = _intrinsics_mismatch(collected, intr)
@@ -225,6 +245,23 @@ def _collection_summary(c: RecordingCollection) -> dict[str, Any]:
             "frames_used": c.frames_used, "probe_records": c.probe_records, "rejected": dict(c.rejected.most_common())}  # fmt: skip
 
 
+@contextmanager
+def reading_recording(path: Path, progress: bool) -> Iterator[_Progress]:
+    """A progress bar while a recording is read; its reading errors become CliError (exit 1) naming it."""
+    from bighand_capture.calibration.from_recording import RecordingCollectionError
+    from bighand_capture.recording.reader import RecordingError
+
+    if not path.is_file():
+        raise CliError(f"{path}: recording not found")
+    try:
+        with _Progress(enabled=progress) as bar:
+            yield bar
+    except RecordingCollectionError as exc:
+        raise CliError(str(exc)) from None
+    except (RecordingError, OSError) as exc:
+        raise CliError(f"{path}: cannot read the recording: {exc}") from None
+
+
 class _Progress:
     """A rich progress bar on stderr for the two passes over a recording (nothing when not a terminal)."""
 
@@ -254,6 +291,15 @@ class _Progress:
 
 def _check_usage(args: argparse.Namespace) -> None:
     """Out-of-range options are bad usage (exit 2), not a calibration that silently skips a check."""
+    if args.correspondences is None and args.from_recording is None:
+        raise UsageError("one of --correspondences CSV or --from-recording FILE.mcap is required "
+                         "(or `calibrate latency RECORDING.mcap`)")  # fmt: skip
+    if not args.intrinsics or args.output is None:
+        raise UsageError("--intrinsics and -o/--output are required")
+    if args.no_latency and args.from_recording is None:
+        raise UsageError("--no-latency goes with --from-recording")
+    if args.bootstrap < 20:
+        raise UsageError(f"--bootstrap {args.bootstrap}: at least 20 draws")
     if args.from_recording is not None and not args.sensor:
         raise UsageError("--from-recording needs --sensor (the probe: S1..S6 or UNIT:PORT)")
     if args.sensor and not re.fullmatch(r"[Ss][1-6]|\d+:[0-3]", args.sensor.strip()):
@@ -274,6 +320,8 @@ def _command_line(args: argparse.Namespace) -> str:
               if args.from_recording is not None else ["--correspondences", str(args.correspondences)])  # fmt: skip
     if args.from_recording is not None and args.save_correspondences is not None:
         source += ["--save-correspondences", str(args.save_correspondences)]
+    if args.from_recording is not None:
+        source += ["--no-latency"] if args.no_latency else ["--bootstrap", str(args.bootstrap)]
     parts = ["bighand-capture", "calibrate", *source, "--intrinsics", str(args.intrinsics), "-o", str(args.output), "--threshold-px", f"{args.threshold_px:g}",
              "--max-rms-px", f"{args.max_rms_px:g}", "--min-points", str(args.min_points), "--seed", str(args.seed)]  # fmt: skip
     return " ".join(shlex.quote(p) for p in parts)

@@ -105,7 +105,9 @@ class CameraConfig:
     width: int = 640
     height: int = 480
     fps: int = 60
-    latency_us: float = 0.0
+    # constant latency of the frame times (us): an explicit override of the calibration file's [timing]
+    # latency (calibrate latency); None (unset): the calibration's, 0 for a calibration without [timing]
+    latency_us: float | None = None
     # a camera clock fitted from device timestamps (not V4L2 monotonic buffer times) reports locked, and
     # annotations say timing_locked, only after this much device time (bighand_capture.timing.camera_clock).
     # At most 60 s: the clock pre-roll spans the warm-up + 5 s and is fed at every record start and stop
@@ -397,7 +399,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         width=int(cm.number("width", 640, minimum=16, maximum=8192, integer=True)),
         height=int(cm.number("height", 480, minimum=16, maximum=8192, integer=True)),
         fps=int(cm.number("fps", 60, minimum=1, maximum=1000, integer=True)),
-        latency_us=cm.number("latency_us", 0.0, minimum=-1e6, maximum=1e6),
+        latency_us=cm.number("latency_us", None, minimum=-1e6, maximum=1e6),  # type: ignore[arg-type]
         clock_warmup_s=cm.number("clock_warmup_s", 25.0, minimum=0.0, maximum=60.0),
     )
     if mode == "real":

@@ -84,6 +84,9 @@ class DemoSpec:
     measurement_rate_hz: float = 240.0
     tracker_floor_ns: tuple[int, int] = (1_200_000, 1_250_000)  # USB latency floors of the two units
     camera_floor_ns: int = 9_000_000  # exposure to arrival (readout + USB) floor
+    # more camera latency than the configuration knows (its camera.latency_us is camera_floor_ns): the
+    # latency a `calibrate latency` measures (bench/latency.py); 0 for the bundled fixture
+    injected_latency_ns: int = 0
     lost_records: int = 4  # single records dropped on the wire
     frame_loss_probability: float = 0.004
     intrinsics: Intrinsics = field(default_factory=lambda: PRESETS["sr300"])  # the SR300 the paper used
@@ -238,7 +241,7 @@ def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> Syn
     sim = simulate(SimConfig(
         duration_s=spec.duration_s, seed=spec.seed, jitter=JITTER_MODELS["usb_bursty"], units=2,
         sensors_per_unit=3, period_ns=period_ns, tracker_floor_ns=spec.tracker_floor_ns, start_cycle=(0, 0),
-        camera_floor_ns=spec.camera_floor_ns, camera_wrap_ns=None, frame_loss_probability=spec.frame_loss_probability,
+        camera_floor_ns=spec.camera_floor_ns + spec.injected_latency_ns, camera_wrap_ns=None, frame_loss_probability=spec.frame_loss_probability,
     ))
     t0 = sim.config.t0_ns
     # Trim the tracker streams to the whole number of reports nearest to the camera's span, so that the

@@ -36,7 +36,8 @@ def processor_settings(config: Config) -> ProcessorSettings:
         units=tuple(range(len(config.tracker.units))),
         measurement_rate_hz=config.tracker.measurement_rate_hz,
         tracker_latency_ns=int(config.tracker.latency_us * 1000),
-        camera_latency_ns=int(config.camera.latency_us * 1000),
+        # unset: the calibration file's [timing] latency (FrameProcessor.camera_latency)
+        camera_latency_ns=None if config.camera.latency_us is None else int(config.camera.latency_us * 1000),
         camera_warmup_ns=int(config.camera.clock_warmup_s * 1e9),
         # a pre-roll shorter than the warm-up could never carry a locked camera clock into a recording
         clock_preroll_ns=preroll_span_ns(int(config.camera.clock_warmup_s * 1e9)),

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from bighand_capture.calibration.exposure import mid_exposure_shift_ns
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.calibration.pnp import project_points
 from bighand_capture.hand.ik import HandIK, describe_flags
@@ -109,7 +110,7 @@ class ProcessorSettings:
     units: tuple[int, ...] = (0, 1)
     measurement_rate_hz: float = 240.0
     tracker_latency_ns: int = 0
-    camera_latency_ns: int = 0
+    camera_latency_ns: int | None = None  # None: the calibration's [timing] latency (config latency_us: override)
     camera_warmup_ns: int = CAMERA_WARMUP_NS  # fitted camera clocks: device time before "locked"
     clock_preroll_ns: int = PREROLL_SPAN_NS  # clock observations carried into a new recording (0: none)
     sync_mode: str = "nearest"
@@ -250,11 +251,19 @@ class FrameProcessor:
         self.preroll_observations += len(preroll)
         self.preroll_span_ns = max(self.preroll_span_ns, preroll.span_ns)
 
+    def camera_latency(self) -> tuple[int, str]:
+        """The camera latency the camera clock subtracts (ns) and where it comes from (status, logs)."""
+        if self.settings.camera_latency_ns is not None:
+            return self.settings.camera_latency_ns, "config camera.latency_us (override)"
+        if self.calibration.timing is None:
+            return 0, "none: " + self.calibration.timing_note
+        return self.calibration.camera_latency_ns(self.settings.tracker_latency_ns / 1000.0), "calibration [timing]"
+
     def _camera_clock_for(self, domain: TimestampDomain) -> CameraClock:
         """The camera clock for ``domain`` (a new one when the camera's timestamps changed domain)."""
         cam = self.camera_clock
         if cam is None or cam.domain is not domain:
-            cam = self.camera_clock = CameraClock(domain, latency_ns=self.settings.camera_latency_ns,
+            cam = self.camera_clock = CameraClock(domain, latency_ns=self.camera_latency()[0],
                                                   warmup_ns=self.settings.camera_warmup_ns)
             if self.clock_log.camera_domain != domain.value:
                 # the earlier camera observations are on the old domain's clock: a pre-roll labels all its
@@ -273,6 +282,8 @@ class FrameProcessor:
         project = _projector(calibration.intrinsics)
         self.shape, self.calibration, self.intrinsics, self.ik, self._project = (
             shape, calibration, calibration.intrinsics, ik, project)
+        if self.camera_clock is not None:  # a new calibration's latency applies from the next frame too
+            self.camera_clock.latency_ns = self.camera_latency()[0]
 
     # -- input ------------------------------------------------------------------------------------------
 
@@ -348,7 +359,8 @@ class FrameProcessor:
         cam = self.camera_clock
         if cam is None or cam.domain is not frame.domain:
             cam = self._camera_clock_for(frame.domain)
-        cap = cam.observe(frame.device_time_ns, frame.host_ns)
+        # the clock maps the timestamp as delivered; then to mid-exposure where the metadata says how
+        cap = cam.observe(frame.device_time_ns, frame.host_ns) + mid_exposure_shift_ns(frame.metadata)
         if frame.device_time_ns is not None:
             self.clock_log.add(CAMERA_STREAM, frame.device_time_ns, frame.host_ns)
         fid = self._next_frame_id
@@ -498,6 +510,8 @@ class FrameProcessor:
             "timing": {"streams": streams, "unit_offset_us": None if off is None else off / 1000.0,
                        "cycle_locked": self.clock.cycle_locked,
                        "frames_timing_unlocked": self.timing_unlocked_frames,
+                       "camera_latency_us": self.camera_latency()[0] / 1000.0,
+                       "camera_latency_source": self.camera_latency()[1],
                        "preroll_s": self.preroll_span_ns / 1e9},
             "sync": {"frames": self.frames, "decided": self.paired + sum(self.rejected.values()),
                      "paired": self.paired, "rejected": dict(self.rejected), "gap_us": gap,

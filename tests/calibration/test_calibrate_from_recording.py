@@ -134,7 +134,7 @@ def test_recovers_the_pose_and_writes_provenance(recordings: dict[str, Path], tm
     csv = tmp_path / "points.csv"
     rc = main(["calibrate", "--from-recording", str(recordings["good"]), "--sensor", "S2", "--intrinsics",
                str(recordings["intrinsics"]), "-o", str(out), "--save-correspondences", str(csv), "--json",
-               "--no-progress"])  # fmt: skip
+               "--no-progress", "--no-latency"])  # fmt: skip
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert "warning" not in captured.err  # the recorded /camera/calibration matches the intrinsics given
@@ -188,7 +188,7 @@ def test_refuses_a_recording_where_the_probe_never_appears(recordings: dict[str,
                                                            capsys) -> None:  # fmt: skip
     out = tmp_path / "calibration.toml"
     rc = main(["calibrate", "--from-recording", str(recordings["hidden"]), "--sensor", "S2", "--intrinsics",
-               str(recordings["intrinsics"]), "-o", str(out), "--no-progress"])  # fmt: skip
+               str(recordings["intrinsics"]), "-o", str(out), "--no-progress", "--no-latency"])  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 1 and not out.exists()
     assert f"0 of {N_FRAMES} depth frames" in err
@@ -215,11 +215,23 @@ def test_clear_errors(recordings: dict[str, Path], tmp_path: Path, capsys, recor
 def test_intrinsics_of_another_resolution_are_refused(recordings: dict[str, Path], tmp_path: Path, capsys) -> None:
     """640x480 intrinsics on 320x240 frames: every paired frame is refused, and the mismatch is said."""
     rc = main(["calibrate", "--from-recording", str(recordings["good"]), "--sensor", "S2", "--intrinsics", "sr300",
-               "-o", str(tmp_path / "c.toml"), "--no-progress"])  # fmt: skip
+               "-o", str(tmp_path / "c.toml"), "--no-progress", "--no-latency"])  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 1
     assert "warning: the recording's /camera/calibration (320x240" in err
     assert f"depth frame 320x240, intrinsics 640x480: {N_FRAMES - 1}" in err
+
+
+def test_latency_first_refuses_a_recording_too_short_to_tell(recordings: dict[str, Path], tmp_path: Path,
+                                                              capsys) -> None:  # fmt: skip
+    """By default --from-recording estimates the latency first; 1.6 s of frames cannot tell it: refused, said why."""
+    out = tmp_path / "calibration.toml"
+    rc = main(["calibrate", "--from-recording", str(recordings["good"]), "--sensor", "S2", "--intrinsics",
+               str(recordings["intrinsics"]), "-o", str(out), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 1 and not out.exists()
+    assert "latency calibration refused for S2 (unit 0, port 1)" in err and "blob speed samples" in err
+    assert "--no-latency" in err
 
 
 def test_usage_errors(recordings: dict[str, Path], tmp_path: Path, capsys) -> None:
