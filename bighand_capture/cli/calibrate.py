@@ -41,6 +41,9 @@ Correspondences come from a CSV file (--correspondences) or are collected from a
 nearest object; each depth frame is paired with the probe's recorded tracker position by the live
 synchroniser's rule (nearest record within 0.7 ms), the probe is found as the nearest blob in the depth
 image, and every frame not used is counted with its reason (written to the calibration's provenance).
+With --from-recording the camera-tracker latency is estimated first (as `calibrate latency` does: wave
+the probe for ~20 s), each frame is paired at its capture time minus it, and the file gets the latency
+in its [timing] table; --no-latency pairs at the recorded times and writes no [timing].
 
 Correspondences CSV (header required, '#' comments allowed):
   x_mm,y_mm,z_mm,u_px,v_px[,label]
@@ -64,8 +67,11 @@ object to the camera; the recording code pairs each synchronised frame's sensor 
 nearest blob in the depth image (bighand_capture.calibration.CorrespondenceCollector). Aim for 30+
 points spread over the whole volume and several depths.
 
+Latency only (keeps the extrinsics of --calibration): bighand-capture calibrate latency --help
+
 Exit codes: 0 written; 1 refused (too few/degenerate points, too many outliers, RMS above --max-rms-px,
-unreadable input, a recording without that sensor, without depth, or with too few usable frames); 2 bad usage (missing or out-of-range options, e.g. --threshold-px <= 0).
+unreadable input, a recording without that sensor, without depth, or with too few usable frames, a
+latency the recording cannot tell); 2 bad usage (missing or out-of-range options, e.g. --threshold-px <= 0).
 """
 
 

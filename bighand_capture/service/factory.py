@@ -110,6 +110,11 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                                                 v4l2_os_layer=v4l2_os_layer)
     clock_ns = world.now_ns if world is not None else time.monotonic_ns
     processor = FrameProcessor(processor_settings(config), shape, calibration)
+    lat_ns, lat_source = processor.camera_latency()
+    if calibration.timing is None and config.camera.latency_us is None:
+        log.warning("camera latency 0 us: %s", calibration.timing_note)
+    else:
+        log.info("camera latency %.1f us from %s", lat_ns / 1000.0, lat_source)
     rc = config.recording
     devices_info: dict[str, str] = {}
     for src in [*trackers, camera]:

@@ -183,3 +183,23 @@ def test_calibrate_latency_writes_the_timing_into_a_copy(waving_mcap: tuple[Path
     assert new.timing is not None and abs(new.timing.offset_us * 1000 - truth_ns) < 500_000
     assert main(["calibrate", "latency", str(path), "--sensor", "S2", "-o", str(out)]) == 2  # -o needs --calibration
     assert "-o needs --calibration" in capsys.readouterr().err
+
+
+def test_the_offset_is_added_to_the_latency_the_recording_was_mapped_with() -> None:
+    """calibrate latency measures against the recorded frame times: the base is the recording's own latency."""
+    from bighand_capture.calibration.from_recording import RecordingCollectionError, recorded_latencies_us
+    from bighand_capture.recording.writer import SessionInfo
+
+    cal = Calibration.load(REPO / "fixtures/demo/calibration.toml")
+    timed = replace(cal, timing=TimingCalibration(camera_latency_us=20000.0, tracker_latency_us=1000.0))
+    att = [("calibration.toml", "application/toml", timed.to_toml().encode())]
+    explicit = SessionInfo(0, config={"camera.latency_us": "9000.0", "tracker.latency_us": "1200.0"}, attachments=att)
+    assert recorded_latencies_us(explicit)[:2] == (9000.0, 1200.0)  # the config's override was applied
+    unset = SessionInfo(0, config={"camera.latency_us": "None", "tracker.latency_us": "1200.0"}, attachments=att)
+    cam, trk, source = recorded_latencies_us(unset)
+    assert (cam, trk) == (20200.0, 1200.0) and "[timing]" in source  # the calibration's, at the tracker's 1200 us
+    old = SessionInfo(0, config={"tracker.latency_us": "1200.0"},
+                      attachments=[("calibration.toml", "application/toml", cal.to_toml().encode())])
+    assert recorded_latencies_us(old)[0] == 0.0
+    with pytest.raises(RecordingCollectionError, match=r"config.camera.latency_us = 'fast' is not a number"):
+        recorded_latencies_us(SessionInfo(0, config={"camera.latency_us": "fast"}))
