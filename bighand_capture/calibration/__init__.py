@@ -1,7 +1,8 @@
 """Tracker -> camera calibration (PnP), camera intrinsics, the calibration file (DESIGN.md 7).
 
 Collecting correspondences from a recording: ``bighand_capture.calibration.from_recording`` (not
-imported here: it pulls in the MCAP reader).
+imported here: it pulls in the MCAP reader). The camera-tracker latency: ``calibration.latency`` (the
+estimate) and ``calibration.exposure`` (frame timestamps to mid-exposure).
 """
 
 from bighand_capture.calibration.correspondences import (
@@ -14,7 +15,13 @@ from bighand_capture.calibration.correspondences import (
     read_correspondences,
     write_correspondences,
 )
-from bighand_capture.calibration.file import Calibration, CalibrationFileError, Provenance, load_calibration
+from bighand_capture.calibration.file import (
+    Calibration,
+    CalibrationFileError,
+    Provenance,
+    TimingCalibration,
+    load_calibration,
+)
 from bighand_capture.calibration.intrinsics import (
     D435_DEPTH_640X480,
     PRESETS,
@@ -40,6 +47,7 @@ __all__ = [
     "IntrinsicsError",
     "PnPResult",
     "Provenance",
+    "TimingCalibration",
     "load_calibration",
     "load_intrinsics",
     "nearest_blob",
