@@ -212,6 +212,7 @@ class WriterStats:
     files: list[Path] = field(default_factory=list)
     chunks_flushed: int = 0
     durable_messages: int = 0  # messages in chunks handed to the kernel
+    durable_annotations: int = 0  # /hand/annotation messages among them
     bytes_written: int = 0  # over all files
     depth_frames: int = 0
     depth_raw_bytes: int = 0  # uncompressed depth bytes received
@@ -868,6 +869,7 @@ class RecordingWriter:
         self._chunk_started_wall = None
         self._chunk_bytes = 0
         self.stats.durable_messages += self._chunk_messages
+        self.stats.durable_annotations = self.stats.messages.get(S.TOPIC_ANNOTATION, 0)
         self._chunk_messages = 0
         self.stats.chunks_flushed += 1
         if (

@@ -37,7 +37,8 @@ def processor_settings(config: Config) -> ProcessorSettings:
         units=tuple(range(len(config.tracker.units))),
         measurement_rate_hz=config.tracker.measurement_rate_hz,
         tracker_latency_ns=int(config.tracker.latency_us * 1000),
-        camera_latency_ns=int(config.camera.latency_us * 1000),
+        # unset: the calibration file's [timing] latency (FrameProcessor.camera_latency)
+        camera_latency_ns=None if config.camera.latency_us is None else int(config.camera.latency_us * 1000),
         camera_warmup_ns=int(config.camera.clock_warmup_s * 1e9),
         # a pre-roll shorter than the warm-up could never carry a locked camera clock into a recording
         clock_preroll_ns=preroll_span_ns(int(config.camera.clock_warmup_s * 1e9)),
@@ -112,6 +113,11 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                                                 v4l2_os_layer=v4l2_os_layer)
     clock_ns = world.now_ns if world is not None else time.monotonic_ns
     processor = FrameProcessor(processor_settings(config), shape, calibration)
+    lat_ns, lat_source = processor.camera_latency()
+    if calibration.timing is None and config.camera.latency_us is None:
+        log.warning("camera latency 0 us: %s", calibration.timing_note)
+    else:
+        log.info("camera latency %.1f us from %s", lat_ns / 1000.0, lat_source)
     rc = config.recording
 
     def devices_info() -> dict[str, str]:

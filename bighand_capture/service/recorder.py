@@ -198,6 +198,8 @@ class SessionRecorder:
             "overflow": dropped,
             "dropped": dict(st.dropped),
             "depth_frames": st.depth_frames,
+            "durable_messages": st.durable_messages,  # in chunks handed to the kernel: what a kill -9 keeps
+            "durable_annotations": st.durable_annotations,
             "queue": {"capacity": self.writer.config.queue_max_items, "depth": self.writer._queue.qsize(),
                       "high_water": st.queue_high_water, "overflow": dropped},
             "error": self.error,
