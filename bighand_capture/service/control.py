@@ -9,9 +9,20 @@ Protocol (one JSON object per line, UTF-8, each request answered by exactly one 
     -> {"cmd": "mark", "text": "subject sneezed"}
     <- {"ok": false, "error": {"code": "bad_request", "message": "subject: ..."}}
 
-An optional ``"id"`` in a request is echoed in its response. A malformed line, an unknown command or a bad
-argument gets an error response and the connection (and the service) carries on; a line longer than
-``MAX_LINE_BYTES`` closes that connection only.
+An optional ``"id"`` (a string of at most ``MAX_ID_CHARS`` characters or an int64) in a request is echoed in
+its response. A malformed line (including JSON nested deeper than the parser allows, or numbers too long to
+convert), an unknown command or a bad argument gets an error response and the connection (and the service)
+carries on; a line longer than ``MAX_LINE_BYTES`` closes that connection only.
+
+Fairness and lock-out (an operator must always be able to ``status`` and ``record stop``): each turn of the
+serving loop answers at most ``MAX_REQUESTS_PER_TURN`` requests per connection (round robin, so one client
+pipelining thousands of requests delays the others by a few requests, not by its whole backlog) and reads
+no more from a connection while it still has a complete request waiting. A connection that sends no complete
+request for ``idle_timeout_s``, or leaves a request line unfinished for ``request_timeout_s``, is closed.
+When ``MAX_CONNECTIONS`` are open a new connection is still accepted: the connection that has been quiet
+longest is closed to make room, so idle or hostile connections can never lock the operator out. The listen
+backlog is the kernel's maximum (``socket.SOMAXCONN``), so a burst of simultaneous connects queues instead of
+being refused.
 
 Security: the socket is bound under umask 0177 (so it is 0600, owner only, from the moment it exists),
 then given the configured group and mode (default 0660), inside a runtime directory (systemd's
@@ -45,7 +56,13 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 MAX_LINE_BYTES = 64 * 1024
-MAX_CONNECTIONS = 32
+MAX_CONNECTIONS = 64
+MAX_REQUESTS_PER_TURN = 8  # requests answered per connection per loop turn (fairness between clients)
+MAX_ACCEPTS_PER_TURN = 64  # connections accepted per loop turn (a connect flood cannot starve the others)
+IDLE_TIMEOUT_S = 300.0  # a connection without a complete request for this long is closed
+REQUEST_TIMEOUT_S = 10.0  # an unfinished request line must be completed within this (slow-loris guard)
+MAX_ID_CHARS = 256
+INT64_MAX = 2**63 - 1
 # Responses waiting for a client that sends requests but does not read the answers: past this the
 # connection is closed (counted in bad_requests), so a stuck client cannot grow the service's memory.
 MAX_OUTBUF_BYTES = 1024 * 1024
@@ -90,16 +107,42 @@ def _encode(obj: dict[str, Any]) -> bytes:
     return (text + "\n").encode()
 
 
+def _parse(line: bytes) -> Any:
+    """Decode one request line; any input the JSON parser cannot take is a ``bad_json`` ControlError.
+
+    RecursionError (nesting deeper than the parser's stack) and ValueError (an integer past Python's
+    digit limit) are the client's fault, not internal errors: no traceback is logged for them.
+    """
+    try:
+        return json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ControlError("bad_json", f"request is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ControlError("bad_json", "request is nested too deeply to parse") from None
+    except ValueError as exc:  # e.g. "Exceeds the limit (4300 digits) for integer string conversion"
+        raise ControlError("bad_json", f"request has a value that cannot be converted: {exc}") from None
+
+
+def _check_id(req_id: Any) -> None:
+    """An ``id`` is echoed back, so it must be small: a string of <= MAX_ID_CHARS characters or an int64."""
+    if req_id is None:
+        return
+    if isinstance(req_id, bool) or not isinstance(req_id, (str, int)):
+        raise ControlError("bad_request", f"'id' must be a string or an integer, not {type(req_id).__name__}")
+    if isinstance(req_id, str) and len(req_id) > MAX_ID_CHARS:
+        raise ControlError("bad_request", f"'id' is {len(req_id)} characters long; at most {MAX_ID_CHARS}")
+    if isinstance(req_id, int) and not -INT64_MAX - 1 <= req_id <= INT64_MAX:
+        raise ControlError("bad_request", "'id' integer does not fit in 64 bits")
+
+
 def handle_line(line: bytes, handler: Handler) -> dict[str, Any]:
     """Parse one request line and run it; every failure becomes an error response (never an exception)."""
     req_id: Any = None
     try:
-        try:
-            request = json.loads(line.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ControlError("bad_json", f"request is not valid JSON: {exc}") from None
+        request = _parse(line)
         if not isinstance(request, dict):
             raise ControlError("bad_request", "request must be a JSON object like {\"cmd\": \"status\"}")
+        _check_id(request.get("id"))
         req_id = request.get("id")
         cmd = request.get("cmd")
         if not isinstance(cmd, str):
@@ -117,27 +160,40 @@ def handle_line(line: bytes, handler: Handler) -> dict[str, Any]:
 
 
 class _Conn:
-    __slots__ = ("sock", "inbuf", "outbuf")
+    __slots__ = ("sock", "inbuf", "outbuf", "last_request_ns")
 
-    def __init__(self, sock: socket.socket) -> None:
+    def __init__(self, sock: socket.socket, now_ns: int) -> None:
         self.sock = sock
         self.inbuf = bytearray()
         self.outbuf = bytearray()
+        self.last_request_ns = now_ns  # accept time, then the time of the last complete request
+
+    def has_request(self) -> bool:
+        """True when a complete request line is buffered and waiting to be answered."""
+        return b"\n" in self.inbuf
 
 
 class ControlServer:
     """A Unix-socket JSON-lines server on its own thread; ``handler`` runs on that thread.
 
     The handler must be quick (it only reads the status snapshot or posts a command to the pipeline).
+    ``clock_ns`` (CLOCK_MONOTONIC ns by default) times the idle and request timeouts; tests pass a fake one.
     """
 
-    def __init__(self, path: Path, handler: Handler, *, mode: int = 0o660, group: str | None = None) -> None:
+    def __init__(self, path: Path, handler: Handler, *, mode: int = 0o660, group: str | None = None,
+                 idle_timeout_s: float = IDLE_TIMEOUT_S, request_timeout_s: float = REQUEST_TIMEOUT_S,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.path = Path(path)
         self.handler = handler
         self.mode = mode
         self.group = group
+        self.idle_timeout_ns = int(idle_timeout_s * 1e9)
+        self.request_timeout_ns = int(request_timeout_s * 1e9)
+        self._clock_ns = clock_ns
         self.requests_served = 0
         self.bad_requests = 0
+        self.connections_evicted = 0  # closed to make room for a new connection (the quietest one)
+        self.connections_timed_out = 0  # closed by the idle or the request timeout
         self._sel = selectors.DefaultSelector()
         self._listener: socket.socket | None = None
         self._thread: threading.Thread | None = None
@@ -184,7 +240,7 @@ class ControlServer:
                 raise
             finally:
                 os.umask(old_umask)
-            sock.listen(8)
+            sock.listen(socket.SOMAXCONN)  # a connect burst queues instead of being refused
             if self.group is not None:
                 try:
                     gid = grp.getgrnam(self.group).gr_gid
@@ -285,38 +341,81 @@ class ControlServer:
     def _serve(self) -> None:
         while True:
             self.beat_ns = time.monotonic_ns()  # the watchdog's proof that this thread still turns
-            for key, events in self._sel.select(timeout=BEAT_INTERVAL_S):
+            busy = any(c.has_request() for c in self._conns.values())
+            for key, events in self._sel.select(timeout=0 if busy else BEAT_INTERVAL_S):
                 if key.data == "stop":
                     return
                 if key.data == "listen":
                     self._accept()
                 else:
-                    conn: _Conn = key.data
-                    try:
-                        if events & selectors.EVENT_READ:
-                            self._read(conn)
-                        if events & selectors.EVENT_WRITE and conn.sock.fileno() >= 0:
-                            self._flush(conn)
-                    except OSError:
-                        self._close(conn)
-                    except Exception:  # a bug must cost one connection, never the control server
-                        log.exception("control: request failed; closing that connection")
-                        self._close(conn)
+                    self._guarded(key.data, self._on_events, events)
+            for conn in list(self._conns.values()):
+                if conn.has_request():
+                    self._guarded(conn, self._answer)
+            self._expire()
+
+    def _guarded(self, conn: _Conn, fn: Callable[..., None], *args: Any) -> None:
+        """Run one connection's step; an error costs that connection, never the control server."""
+        try:
+            fn(conn, *args)
+        except OSError:
+            self._close(conn)
+        except Exception:
+            log.exception("control: request failed; closing that connection")
+            self._close(conn)
+
+    def _on_events(self, conn: _Conn, events: int) -> None:
+        if events & selectors.EVENT_READ and not conn.has_request():  # read more once the backlog is answered
+            self._read(conn)
+        if events & selectors.EVENT_WRITE and conn.sock.fileno() >= 0:
+            self._flush(conn)
 
     def _accept(self) -> None:
         assert self._listener is not None
+        for _ in range(MAX_ACCEPTS_PER_TURN):
+            try:
+                sock, _ = self._listener.accept()
+            except BlockingIOError:
+                return
+            if len(self._conns) >= MAX_CONNECTIONS:
+                self._evict_quietest()
+            sock.setblocking(False)
+            conn = _Conn(sock, self._clock_ns())
+            self._conns[sock.fileno()] = conn
+            self._sel.register(sock, selectors.EVENT_READ, conn)
+
+    def _evict_quietest(self) -> None:
+        """Close the connection that has gone longest without a request, so a new one always gets in."""
+        victim = min(self._conns.values(), key=lambda c: c.last_request_ns)
+        self.connections_evicted += 1
+        log.warning("control: %d connections open; closed the one quiet longest to accept a new one",
+                    len(self._conns))
+        self._close(victim)
+
+    def _expire(self) -> None:
+        """Close connections past the idle timeout, or with a request line left unfinished too long."""
+        now = self._clock_ns()
+        for conn in list(self._conns.values()):
+            quiet_ns = now - conn.last_request_ns
+            if conn.has_request():
+                continue  # being answered
+            if conn.inbuf and quiet_ns > self.request_timeout_ns:
+                self.connections_timed_out += 1
+                self._refuse(conn, "request_timeout",
+                             f"request line not finished within {self.request_timeout_ns / 1e9:g} s")
+            elif quiet_ns > self.idle_timeout_ns:
+                self.connections_timed_out += 1
+                self._close(conn)
+
+    def _refuse(self, conn: _Conn, code: str, message: str) -> None:
+        """Answer with one last error (best effort) and close the connection."""
+        self.bad_requests += 1
+        conn.outbuf += _encode({"ok": False, "error": {"code": code, "message": message}})
         try:
-            sock, _ = self._listener.accept()
-        except BlockingIOError:
-            return
-        if len(self._conns) >= MAX_CONNECTIONS:
-            sock.close()
-            log.warning("control: refused a connection (already %d open)", MAX_CONNECTIONS)
-            return
-        sock.setblocking(False)
-        conn = _Conn(sock)
-        self._conns[sock.fileno()] = conn
-        self._sel.register(sock, selectors.EVENT_READ, conn)
+            self._flush(conn)
+        except OSError:
+            pass
+        self._close(conn)
 
     def _close(self, conn: _Conn) -> None:
         fd = conn.sock.fileno()
@@ -337,18 +436,18 @@ class ControlServer:
             self._close(conn)
             return
         conn.inbuf += data
-        while True:
+        if not conn.has_request() and len(conn.inbuf) > MAX_LINE_BYTES:
+            self._refuse(conn, "line_too_long", f"request longer than {MAX_LINE_BYTES} bytes")
+
+    def _answer(self, conn: _Conn) -> None:
+        """Answer up to MAX_REQUESTS_PER_TURN buffered requests of one connection, then flush."""
+        for _ in range(MAX_REQUESTS_PER_TURN):
             nl = conn.inbuf.find(b"\n")
             if nl < 0:
-                if len(conn.inbuf) > MAX_LINE_BYTES:
-                    self.bad_requests += 1
-                    conn.outbuf += _encode({"ok": False, "error": {
-                        "code": "line_too_long", "message": f"request longer than {MAX_LINE_BYTES} bytes"}})
-                    self._flush(conn)
-                    self._close(conn)
                 break
             line = bytes(conn.inbuf[:nl])
             del conn.inbuf[: nl + 1]
+            conn.last_request_ns = self._clock_ns()
             if not line.strip():
                 continue
             response = handle_line(line, self.handler)
@@ -364,6 +463,9 @@ class ControlServer:
                                 "(%d bytes pending)", len(conn.outbuf))
                     self._close(conn)
                     return
+        if not conn.has_request() and len(conn.inbuf) > MAX_LINE_BYTES:
+            self._refuse(conn, "line_too_long", f"request longer than {MAX_LINE_BYTES} bytes")
+            return
         self._flush(conn)
 
     def _flush(self, conn: _Conn) -> None:
