@@ -35,6 +35,9 @@ _njit = njit_cached  # compiled kernels are cached on disk; see bighand_capture.
 
 CODECS = ("rvl", "delta-zstd", "raw")
 DEFAULT_CODEC = "rvl"
+# The largest depth frame a reader decodes (FORMAT.md "Limits"): 16 Mpx, 32 MiB of uint16, 18x the
+# largest depth camera's (1280x720). A frame declaring more is refused before its image is allocated.
+MAX_DEPTH_PIXELS = 4096 * 4096
 
 
 class DepthCodecError(ValueError):
@@ -593,8 +596,20 @@ _RVL_ERRORS = {
 }
 
 
+def check_depth_size(width: int, height: int) -> None:
+    """Raise DepthCodecError when a frame's declared width x height is past MAX_DEPTH_PIXELS."""
+    if width * height > MAX_DEPTH_PIXELS:
+        raise DepthCodecError(f"depth frame declares {width}x{height} pixels, more than the "
+                              f"{MAX_DEPTH_PIXELS} this reader accepts (corrupt or hostile)")
+
+
 def decode_depth(data: bytes, codec: str, width: int, height: int) -> np.ndarray:
-    """Decode a payload written by ``DepthEncoder`` back to a (height, width) uint16 image."""
+    """Decode a payload written by ``DepthEncoder`` back to a (height, width) uint16 image.
+
+    Raises DepthCodecError for a corrupt payload, and for a declared size past MAX_DEPTH_PIXELS before
+    allocating anything (a 60000x60000 header would otherwise ask for 7 GB).
+    """
+    check_depth_size(width, height)
     n = width * height
     if codec == "raw":
         if len(data) != 2 * n:

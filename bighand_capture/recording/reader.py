@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -46,7 +47,7 @@ from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
-from bighand_capture.recording.codecs import DepthCodecError, decode_depth
+from bighand_capture.recording.codecs import DepthCodecError, check_depth_size, decode_depth
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -81,6 +82,9 @@ class Integrity:
     salvaged_messages: int = (
         0  # whole messages read from the cut chunk (CRC not checkable)
     )
+    # messages on a known topic that could not be decoded (invalid protobuf, another encoding, a depth
+    # image that does not decode): flagged in errors, counted here, skipped by the readers
+    messages_undecodable: int = 0
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -113,6 +117,8 @@ class Integrity:
             )
         if self.chunks_bad:
             parts.append(f"{self.chunks_bad} corrupt chunks skipped")
+        if self.messages_undecodable:
+            parts.append(f"{self.messages_undecodable} undecodable messages skipped")
         parts.extend(self.errors)
         return "; ".join(parts)
 
@@ -133,6 +139,7 @@ class Integrity:
             else None,
             "lost_uncompressed_bytes": self.lost_uncompressed_bytes,
             "salvaged_messages": self.salvaged_messages,
+            "messages_undecodable": self.messages_undecodable,
             "errors": list(self.errors),
         }
 
@@ -185,17 +192,25 @@ def _salvage_cut_chunk(body: bytes, integ: Integrity) -> Iterator[Any]:
         return
     compression = body[32 : 32 + clen].decode("utf-8", "replace")
     payload = body[head:]
+    # never more than the chunk declared, and never more than the cap (the declared size may be garbage)
+    (declared,) = struct.unpack_from("<Q", body, 16)
+    limit = min(declared, MAX_CHUNK_UNCOMPRESSED_BYTES)
     try:
         if compression == "":
-            inner = payload
+            inner = payload[:limit]
         elif compression == "lz4":
             import lz4.frame
 
-            inner = lz4.frame.LZ4FrameDecompressor().decompress(payload)
+            inner = lz4.frame.LZ4FrameDecompressor().decompress(payload, max_length=limit)
         elif compression == "zstd":
             import zstandard
 
-            inner = zstandard.ZstdDecompressor().decompressobj().decompress(payload)
+            reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(payload))
+            parts, got = [], 0
+            while got < limit and (part := reader.read(min(1 << 20, limit - got))):
+                parts.append(part)
+                got += len(part)
+            inner = b"".join(parts)
         else:
             return
     except Exception as exc:  # noqa: BLE001 - partial streams may fail; then nothing is salvaged
@@ -223,6 +238,56 @@ def _salvage_cut_chunk(body: bytes, integ: Integrity) -> Iterator[Any]:
 
 _MESSAGE_FIXED = struct.Struct("<HIQQ")  # Message record: channel id, sequence, log time, publish time
 
+# The largest decompressed chunk this reader accepts (FORMAT.md "Limits"). The writer closes a chunk at
+# chunk_max_bytes (at most MAX_CHUNK_UNCOMPRESSED_BYTES / 2) plus one message, so no file of ours comes near
+# it; a chunk declaring more is refused before anything is allocated (a 33 KB zstd chunk can declare GBs).
+MAX_CHUNK_UNCOMPRESSED_BYTES = 64 * 1024 * 1024
+
+
+def _check_chunk_size(declared: int) -> None:
+    if declared > MAX_CHUNK_UNCOMPRESSED_BYTES:
+        raise RecordingError(f"chunk declares {declared} uncompressed bytes, more than the "
+                             f"{MAX_CHUNK_UNCOMPRESSED_BYTES} this reader accepts (corrupt or hostile)")
+
+
+def _decompress_chunk(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed to exactly its declared size (capped) or a RecordingError.
+
+    The declared size is checked against the cap before decompressing, the zstd frame's own declared
+    size against the chunk's (zstandard allocates what the frame header says), and the output is
+    limited to the declared size, so no chunk costs more than MAX_CHUNK_UNCOMPRESSED_BYTES of memory.
+    """
+    declared = chunk.uncompressed_size
+    if chunk.compression == "":
+        if declared != len(chunk.data):
+            raise RecordingError(f"uncompressed chunk declares {declared} bytes but holds {len(chunk.data)}")
+        return bytes(chunk.data)
+    _check_chunk_size(declared)
+    if chunk.compression == "zstd":
+        import zstandard
+
+        try:
+            framed = zstandard.frame_content_size(chunk.data)
+            if framed not in (-1, declared):
+                raise RecordingError(f"zstd frame declares {framed} bytes, the chunk {declared}")
+            data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=declared)
+        except zstandard.ZstdError as exc:
+            raise RecordingError(f"zstd chunk does not decompress within its declared {declared} bytes: "
+                                 f"{exc}") from None
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        d = lz4.frame.LZ4FrameDecompressor()
+        data = d.decompress(chunk.data, max_length=declared)
+        if not d.eof:
+            raise RecordingError(f"lz4 chunk decompresses to more than its declared {declared} bytes "
+                                 f"(or is cut short)")
+    else:
+        raise RecordingError(f"chunk compression {chunk.compression!r} is not supported (zstd, lz4 or none)")
+    if len(data) != declared:
+        raise RecordingError(f"{chunk.compression} chunk decompresses to {len(data)} bytes, declares {declared}")
+    return data
+
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
     """The Schema, Channel and Message records of a chunk (what mcap's ``breakup_chunk`` returns).
@@ -233,18 +298,7 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
     zstd, lz4, none; a CRC of 0 means not computed). Raises on a bad CRC, an unknown compression or
     a record running past the chunk's end: nothing of such a chunk is returned.
     """
-    if chunk.compression == "zstd":
-        import zstandard
-
-        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = bytes(chunk.data)
-    else:
-        raise RecordingError(f"chunk compression {chunk.compression!r} is not supported (zstd, lz4 or none)")
+    data = _decompress_chunk(chunk)
     if chunk.uncompressed_crc != 0:
         crc = zlib.crc32(data)
         if crc != chunk.uncompressed_crc:
@@ -519,14 +573,20 @@ class RecordingReader:
     ) -> Iterator[tuple[str, int, Any, Path]]:
         """(topic, log_time_ns, decoded protobuf message, file) in file order, for the given topics.
 
-        Topics may end in ``*`` (prefix match, e.g. ``/tracker/*``); unknown topics are skipped.
+        Topics may end in ``*`` (prefix match, e.g. ``/tracker/*``); unknown topics are skipped. A message
+        on a known topic that is not valid protobuf of its schema, or whose channel is not protobuf-encoded
+        (e.g. JSON), is flagged and counted in its file's ``integrity`` (``messages_undecodable``) and
+        skipped: one bad message costs that message, not the rest of the file.
         """
-        for topic, log_time, data, path in self.iter_encoded(topics):
+        for topic, log_time, data, path, encoding in self._iter_channel_messages(topics):
             try:
                 cls = S.message_class_for(topic)
             except KeyError:
                 continue
-            yield topic, log_time, cls.FromString(data), path
+            integ = next(i for i in self.integrity if i.path == path)
+            msg = decode_or_flag(integ, topic, log_time, data, encoding, cls)
+            if msg is not None:
+                yield topic, log_time, msg, path
 
     # ------------------------------------------------------------------ annotated frames
     def iter_annotated_frames(
@@ -567,18 +627,12 @@ class RecordingReader:
             if topic == S.TOPIC_DEPTH_META:
                 pending_meta[(path, t)] = msg
                 per_file[path] += 1
-            elif topic == S.TOPIC_DEPTH_COMPRESSED:
+            elif topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
                 try:
-                    pending_img[(path, t)] = decode_depth(
-                        msg.data, msg.codec, msg.width, msg.height
-                    )
-                except (
-                    DepthCodecError
-                ) as exc:  # e.g. a salvaged message: flag, count, go on
+                    pending_img[(path, t)] = _depth_image(topic, msg)
+                except DepthCodecError as exc:  # e.g. a salvaged message: flag, count, go on
                     stats["frames_undecodable"] += 1
-                    self._note(path, f"depth frame {msg.sequence} not decodable: {exc}")
-            elif topic == S.TOPIC_DEPTH:
-                pending_img[(path, t)] = _raw_image_array(msg)
+                    self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
             elif topic == S.TOPIC_ANNOTATION:
                 ann = S.annotation_from_proto(msg)
                 if ann.sync_class == "rejected" and not include_rejected:
@@ -641,11 +695,11 @@ class RecordingReader:
             out.append(f"{p['frames_undecodable']} depth frames could not be decoded")
         return out
 
-    def _note(self, path: Path, message: str) -> None:
-        """Record a finding on the Integrity of ``path`` (bounded: counts after 100 messages)."""
+    def _flag_undecodable(self, path: Path, message: str) -> None:
+        """Count an undecodable message on the Integrity of ``path`` and say why (bounded after 100)."""
         for integ in self.integrity:
             if integ.path == path:
-                _add_error(integ, message)
+                flag_undecodable(integ, message)
                 return
 
     # ------------------------------------------------------------------ raw channels
@@ -653,23 +707,30 @@ class RecordingReader:
         self, topics: Iterable[str] | None = None
     ) -> Iterator[tuple[str, int, bytes, Path]]:
         """(topic, log_time_ns, serialised message bytes, file) in file order, without decoding."""
+        for topic, log_time, data, path, _encoding in self._iter_channel_messages(topics):
+            yield topic, log_time, data, path
+
+    def _iter_channel_messages(
+        self, topics: Iterable[str] | None
+    ) -> Iterator[tuple[str, int, bytes, Path, str]]:
+        """``iter_encoded`` plus each message's channel encoding (a known topic may come in another one)."""
         wanted = None if topics is None else set(topics)
         self.integrity = []
         for path in self.paths:
             integ = Integrity(path)
             self.integrity.append(integ)
-            channels: dict[int, str] = {}
+            channels: dict[int, tuple[str, str]] = {}
             for rec in scan_records(path, integ):
                 if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
+                    channels[rec.id] = (rec.topic, rec.message_encoding)
                 elif isinstance(rec, Message):
-                    topic = channels.get(rec.channel_id)
+                    topic, encoding = channels.get(rec.channel_id, (None, ""))
                     if topic is None:
                         _add_error(
                             integ, f"message on unknown channel id {rec.channel_id}"
                         )
                     elif wanted is None or topic in wanted or _matches(topic, wanted):
-                        yield topic, rec.log_time, rec.data, path
+                        yield topic, rec.log_time, rec.data, path, encoding
                 elif isinstance(rec, Metadata):
                     self.metadata.setdefault(rec.name, rec.metadata)
                 elif isinstance(rec, Attachment):
@@ -739,12 +800,11 @@ class RecordingReader:
                         DepthEvent(depth_frame_from(msg, no_image), msg.capture_ns),
                     )
                     latest = msg.host_ns
-            elif topic == S.TOPIC_DEPTH_COMPRESSED:
-                pending_img[(path, t)] = decode_depth(
-                    msg.data, msg.codec, msg.width, msg.height
-                )
-            elif topic == S.TOPIC_DEPTH:
-                pending_img[(path, t)] = _raw_image_array(msg)
+            elif topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
+                try:
+                    pending_img[(path, t)] = _depth_image(topic, msg)
+                except DepthCodecError as exc:  # its metadata stays unpaired: the frame is lost, and said so
+                    self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
             for key in [k for k in pending_meta if k in pending_img]:
                 meta = pending_meta.pop(key)
                 push(
@@ -772,15 +832,47 @@ def _add_error(integ: Integrity, message: str) -> None:
         integ.errors.append("... more errors not listed")
 
 
+def flag_undecodable(integ: Integrity, message: str) -> None:
+    """Count one message that cannot be decoded in ``integ`` and say why (the message is skipped)."""
+    integ.messages_undecodable += 1
+    _add_error(integ, message)
+
+
+def decode_or_flag(integ: Integrity, topic: str, log_time_ns: int, data: bytes, encoding: str, cls: Any) -> Any:
+    """``cls.FromString(data)``, or None after flagging a non-protobuf channel or an invalid message."""
+    if encoding != "protobuf":
+        flag_undecodable(integ, f"message on {topic} at log time {log_time_ns} ns has encoding {encoding!r}, "
+                                f"expected protobuf: skipped")
+        return None
+    try:
+        return cls.FromString(data)
+    except DecodeError as exc:
+        flag_undecodable(integ, f"message on {topic} at log time {log_time_ns} ns is not a valid "
+                                f"{cls.DESCRIPTOR.full_name}: {exc}: skipped")
+        return None
+
+
 def _matches(topic: str, wanted: set[str]) -> bool:
     return any(w.endswith("*") and topic.startswith(w[:-1]) for w in wanted)
 
 
+def _depth_image(topic: str, msg: Any) -> np.ndarray:
+    """The depth image of a /camera/depth/compressed or /camera/depth message; DepthCodecError if bad."""
+    if topic == S.TOPIC_DEPTH_COMPRESSED:
+        return decode_depth(msg.data, msg.codec, msg.width, msg.height)
+    return _raw_image_array(msg)
+
+
 def _raw_image_array(msg: Any) -> np.ndarray:
+    """A /camera/depth RawImage as a (height, width) uint16 array; DepthCodecError if its sizes disagree."""
     if msg.encoding not in ("16UC1", "mono16"):
-        raise RecordingError(
+        raise DepthCodecError(
             f"/camera/depth RawImage has encoding {msg.encoding!r}, expected 16UC1"
         )
+    check_depth_size(msg.width, msg.height)
+    if msg.step < 2 * msg.width or msg.step % 2 or len(msg.data) != msg.height * msg.step:
+        raise DepthCodecError(f"/camera/depth RawImage of {msg.width}x{msg.height}, step {msg.step} "
+                              f"does not match its {len(msg.data)} bytes")
     return (
         np.frombuffer(msg.data, np.uint16)
         .reshape(msg.height, msg.step // 2)[:, : msg.width]
@@ -820,7 +912,9 @@ __all__ = [
     "TrackerPortFlagsChange",
     "port_flags_change",
     "TrackerRead",
+    "decode_or_flag",
     "depth_frame_from",
+    "flag_undecodable",
     "rotated_set",
     "scan_records",
 ]

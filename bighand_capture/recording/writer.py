@@ -53,6 +53,7 @@ from bighand_capture.recording.codecs import (
     preview_mm,
 )
 from bighand_capture.recording.codecs import warm_up as warm_up_codecs
+from bighand_capture.recording.reader import MAX_CHUNK_UNCOMPRESSED_BYTES
 from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame
 from drivers.trakstar.types import TrackerRecord
@@ -122,6 +123,9 @@ class WriterConfig:
             )
         if self.path.suffix != ".mcap":
             raise ValueError(f"recording path {self.path} must end in .mcap")
+        if not 0 < self.chunk_max_bytes <= MAX_CHUNK_UNCOMPRESSED_BYTES // 2:
+            raise ValueError(f"chunk_max_bytes {self.chunk_max_bytes} must be in 1..{MAX_CHUNK_UNCOMPRESSED_BYTES // 2} "
+                             f"(readers refuse chunks past {MAX_CHUNK_UNCOMPRESSED_BYTES} bytes)")
 
 
 @dataclass(slots=True)

@@ -25,13 +25,13 @@ from mcap.records import Channel, Message
 from bighand_capture import __version__
 from bighand_capture.calibration.file import Calibration, load_calibration
 from bighand_capture.hand.shape import HandShape, load_hand_shape
-from bighand_capture.recording import proto
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.reader import (
     Integrity,
     RecordingError,
     RecordingReader,
     _add_error,
+    decode_or_flag,
     port_flags_change,
     scan_records,
 )
@@ -100,21 +100,28 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
     for path in reader.paths:
         integ = Integrity(path)
         reader.integrity.append(integ)
-        channels: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}
         for rec in scan_records(path, integ):
             if isinstance(rec, Channel):
-                channels[rec.id] = rec.topic
+                channels[rec.id] = (rec.topic, rec.message_encoding)
                 continue
             if not isinstance(rec, Message):
                 continue
-            topic = channels.get(rec.channel_id)
+            topic, encoding = channels.get(rec.channel_id, (None, ""))
             if topic is None:
                 _add_error(integ, f"message on unknown channel id {rec.channel_id}")
+                continue
+            try:
+                cls = S.message_class_for(topic)
+            except KeyError:
+                continue  # not a channel of ours: neither replayed nor copied
+            # an invalid message (or one of another encoding) is flagged, counted and skipped, not copied
+            msg = decode_or_flag(integ, topic, rec.log_time, rec.data, encoding, cls)
+            if msg is None:
                 continue
             latest = None
             if topic.startswith("/tracker/unit") and topic.endswith("/raw"):
                 yield ("copy", topic, rec.log_time, rec.data)  # the output keeps the raw bytes as recorded
-                msg = proto.TrackerRawBatch.FromString(rec.data)
                 off = 0
                 data = msg.data
                 if len(msg.arrival_ns) != len(msg.read_length) or sum(msg.read_length) != len(data):
@@ -131,19 +138,19 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
             elif topic.startswith("/tracker/unit") and topic.endswith("/port_flags"):
                 yield ("copy", topic, rec.log_time, rec.data)
                 try:
-                    change = port_flags_change(proto.TrackerPortFlags.FromString(rec.data), path, topic)
+                    change = port_flags_change(msg, path, topic)
                 except RecordingError as exc:
                     raise ReplayError(str(exc)) from None
                 heapq.heappush(heap, (change.before_read_ns, 0, seq, ("port_flags", change)))
                 seq += 1
             elif topic == S.TOPIC_CLOCK_PREROLL:
                 yield ("copy", topic, rec.log_time, rec.data)
-                yield ("preroll", proto.ClockPreroll.FromString(rec.data))
+                yield ("preroll", msg)
                 waiting = False
             elif topic in PASSTHROUGH_TOPICS:
                 yield ("copy", topic, rec.log_time, rec.data)
                 if topic == S.TOPIC_DEPTH_META:
-                    meta = proto.DepthFrameMeta.FromString(rec.data)
+                    meta = msg
                     heapq.heappush(heap, (meta.host_ns, 1, seq, ("depth", meta)))
                     seq += 1
                     latest = meta.host_ns

@@ -730,7 +730,7 @@ def test_put_encoded_copies_messages_verbatim(tmp_path: Path) -> None:
 @pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
 def test_cut_chunk_is_salvaged_up_to_the_cut(tmp_path: Path, compression: str) -> None:
     path = tmp_path / "big.mcap"
-    one_chunk = {"chunk_max_bytes": 1 << 30, "chunk_max_duration_ms": 1e9}
+    one_chunk = {"chunk_max_bytes": 32 << 20, "chunk_max_duration_ms": 1e9}
     write_session(path, n_frames=40, chunk_compression=compression, **one_chunk)
     with open(path, "rb") as f:
         (ci,) = make_reader(f).get_summary().chunk_indexes
