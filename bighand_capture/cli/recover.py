@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from bighand_capture.cli.errors import CliError, UsageError
@@ -63,4 +64,7 @@ def run(args: argparse.Namespace) -> int:
         )
         for topic, n in d["messages_recovered_per_topic"].items():
             print(f"  {topic:<28} {n:>9}")
+    if d["messages_recovered"] == 0:  # an empty output is not a recovery
+        print(f"bighand-capture recover: no message could be recovered from {args.input}", file=sys.stderr)
+        return 1
     return 0

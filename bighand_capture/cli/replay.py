@@ -43,6 +43,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         rej = ", ".join(f"{k} {v}" for k, v in res.rejected.items()) or "none"
         print(f"replayed {src} -> {res.output}: {res.frames} frames, {res.annotated} annotated, rejected: {rej}; "
               f"{res.session_s:.1f} s of session in {res.wall_s:.1f} s ({res.realtime_factor:.1f}x real time)")
+    if res.frames == 0 and res.reads == 0:  # an output without data is not a replay
+        raise CliError(f"nothing to replay: {src} has no readable depth frame or tracker read")
     return 0
 
 

@@ -48,6 +48,7 @@ from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
 from bighand_capture.recording.codecs import DepthCodecError, check_depth_size, decode_depth
+from bighand_capture.recording.resync import chunk_framing_ok, next_chunk, read_summary
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -85,6 +86,8 @@ class Integrity:
     # messages on a known topic that could not be decoded (invalid protobuf, another encoding, a depth
     # image that does not decode): flagged in errors, counted here, skipped by the readers
     messages_undecodable: int = 0
+    resyncs: int = 0  # corrupt records skipped by resynchronising on the next whole chunk
+    bytes_skipped: int = 0  # bytes between a corrupt record and the whole record found after it
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -117,6 +120,8 @@ class Integrity:
             )
         if self.chunks_bad:
             parts.append(f"{self.chunks_bad} corrupt chunks skipped")
+        if self.resyncs:
+            parts.append(f"{self.resyncs} corrupt records skipped ({self.bytes_skipped} bytes)")
         if self.messages_undecodable:
             parts.append(f"{self.messages_undecodable} undecodable messages skipped")
         parts.extend(self.errors)
@@ -140,6 +145,8 @@ class Integrity:
             "lost_uncompressed_bytes": self.lost_uncompressed_bytes,
             "salvaged_messages": self.salvaged_messages,
             "messages_undecodable": self.messages_undecodable,
+            "resyncs": self.resyncs,
+            "bytes_skipped": self.bytes_skipped,
             "errors": list(self.errors),
         }
 
@@ -337,6 +344,17 @@ def _scan_view(
         )
     pos = MAGIC_SIZE
     integ.valid_bytes = pos
+    summary = read_summary(data)
+    summary_channels_given = False
+
+    def chunk_is_whole(off: int) -> bool:  # a resync candidate: parses, decompresses, CRC matches
+        (n,) = struct.unpack_from("<Q", data, off + 1)
+        try:
+            _chunk_records(Chunk.read(ReadDataStream(io.BytesIO(view[off + 9: off + 9 + n]))))
+        except Exception:  # noqa: BLE001 - not a chunk after all
+            return False
+        return True
+
     while True:
         if pos + _RECORD_HEADER.size > len(data):
             if pos < len(data):
@@ -344,7 +362,32 @@ def _scan_view(
             break
         op, length = _RECORD_HEADER.unpack_from(data, pos)
         body_start = pos + _RECORD_HEADER.size
-        if body_start + length > len(data):
+        bad = _framing_problem(data, pos, op, length)
+        record = None
+        if bad is None:
+            stream = ReadDataStream(io.BytesIO(view[body_start: body_start + length]))  # copies one record
+            try:
+                record = _parse(op, stream, length)
+            except Exception as exc:  # noqa: BLE001 - corrupt: resynchronise below
+                bad = f"unparseable: {exc}"
+        if bad is not None:
+            nxt = next_chunk(data, pos, summary, chunk_is_whole)
+            if nxt is not None:  # a corrupt record, not the end of the file: skip to the next whole one
+                integ.resyncs += 1
+                integ.bytes_skipped += nxt - pos
+                _add_error(integ, f"corrupt {_opcode_name(op)} record at byte {pos} ({bad}): skipped "
+                                  f"{nxt - pos} bytes to the next whole record at byte {nxt}"
+                                  + (" (from the summary's chunk index)" if summary is not None else ""))
+                if summary is not None and not summary_channels_given:  # the lost part may have defined them
+                    summary_channels_given = True
+                    yield from summary.schemas
+                    yield from summary.channels
+                pos = nxt
+                continue
+        if bad is not None and body_start + length <= len(data):
+            integ.errors.append(f"unparseable {_opcode_name(op)} record at byte {pos}: {bad}")
+            break
+        if bad is not None:
             integ.truncated_record = _opcode_name(op)
             if op == Opcode.CHUNK and body_start + 24 <= len(data):
                 start, end, usize = struct.unpack_from("<QQQ", data, body_start)
@@ -353,16 +396,6 @@ def _scan_view(
                 if salvage:
                     for r in _salvage_cut_chunk(bytes(view[body_start:]), integ):
                         yield r
-            break
-        stream = ReadDataStream(
-            io.BytesIO(view[body_start : body_start + length])
-        )  # copies one record
-        try:
-            record = _parse(op, stream, length)
-        except Exception as exc:  # noqa: BLE001 - a corrupt record ends the readable part
-            integ.errors.append(
-                f"unparseable {_opcode_name(op)} record at byte {pos}: {exc}"
-            )
             break
         pos = body_start + length
         if isinstance(record, Chunk):
@@ -392,6 +425,22 @@ def _scan_view(
                 integ.messages += 1
             yield record
         integ.valid_bytes = pos
+
+
+def _framing_problem(data: Any, pos: int, op: int, length: int) -> str | None:
+    """Why the record header at ``pos`` cannot be right (None when it can): past the end of the file, an
+    opcode MCAP does not define (below the user range 0x80), or a chunk whose fields disagree with its length.
+    """
+    if pos + _RECORD_HEADER.size + length > len(data):
+        return f"length {length} runs past the end of the file"
+    if op < 0x80:
+        try:
+            Opcode(op)
+        except ValueError:
+            return f"opcode 0x{op:02x} is not an MCAP record"
+    if op == Opcode.CHUNK and not chunk_framing_ok(data, pos):
+        return f"chunk fields disagree with its length {length}"
+    return None
 
 
 def _parse(op: int, stream: ReadDataStream, length: int) -> Any:

@@ -86,3 +86,14 @@ def test_export_skips_the_depth_bomb(tmp_path: Path, hostile: Path) -> None:
         return sorted(p.relative_to(root).parts[1:] for p in root.rglob("*") if p.is_file())
 
     assert files(tmp_path / "h") == files(tmp_path / "c") != []
+
+
+def test_replay_of_a_file_with_no_data_is_a_failure(tmp_path: Path) -> None:
+    """Only the demo's header record: the output would hold nothing, so replay must not exit 0."""
+    demo = DEMO.read_bytes()
+    head_len = int.from_bytes(demo[9:17], "little")
+    empty = tmp_path / "head.mcap"
+    empty.write_bytes(demo[: 8 + 9 + head_len])
+    code, _rss, _out, err = _run(tmp_path, "replay", str(empty), "--out", str(tmp_path / "o.mcap"),
+                                 "--config", str(CONFIG))
+    assert code == 1 and "nothing to replay" in err, err
