@@ -48,7 +48,7 @@ from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
 from bighand_capture.recording.codecs import DepthCodecError, check_depth_size, decode_depth
-from bighand_capture.recording.resync import chunk_framing_ok, next_chunk, read_summary
+from bighand_capture.recording.resync import Summary, chunk_framing_ok, next_chunk, read_summary
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -344,8 +344,8 @@ def _scan_view(
         )
     pos = MAGIC_SIZE
     integ.valid_bytes = pos
-    summary = read_summary(data)
-    summary_channels_given = False
+    summary: Summary | None = None  # read on the first corrupt record only (a long file's summary is large)
+    summary_read = summary_channels_given = False
 
     def chunk_is_whole(off: int) -> bool:  # a resync candidate: parses, decompresses, CRC matches
         (n,) = struct.unpack_from("<Q", data, off + 1)
@@ -371,6 +371,8 @@ def _scan_view(
             except Exception as exc:  # noqa: BLE001 - corrupt: resynchronise below
                 bad = f"unparseable: {exc}"
         if bad is not None:
+            if not summary_read:
+                summary, summary_read = read_summary(data), True
             nxt = next_chunk(data, pos, summary, chunk_is_whole)
             if nxt is not None:  # a corrupt record, not the end of the file: skip to the next whole one
                 integ.resyncs += 1
