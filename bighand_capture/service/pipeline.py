@@ -337,6 +337,7 @@ class Pipeline:
         self.recorder: Recorder | None = None
         self.session: SessionInfo | None = None
         self.last_session: dict[str, Any] | None = None
+        self._stopping: dict[str, Any] | None = None  # the stop in progress (one at a time), as answered
         self._stop = threading.Event()
         self._sync_thread = threading.Thread(target=self._sync_loop, name="sync", daemon=True)
         self.results_total = 0
@@ -560,11 +561,21 @@ class Pipeline:
         return session
 
     def stop_recording(self, reason: str = "record stop") -> dict[str, Any]:
-        """Close the open recorder (its file finished); raises RuntimeError when not recording."""
+        """Close the open recorder (its file finished); raises RuntimeError when not recording.
+
+        One stop per recording: a second request while a stop is in progress (an operator's ``record stop``
+        racing the automatic stop after a disk-full error) does not stop again, wait again or change the
+        reason: it returns at once the stop in progress (``"stopping": true``, its ``stop_reason``). A
+        failed writer's error is the reason whoever asks for the stop.
+        """
         with self._lock:
             rec, sess = self.recorder, self.session
+            if self._stopping is not None:
+                return dict(self._stopping)
             if rec is None or sess is None:
                 raise RuntimeError("not recording")
+            reason = rec.error or reason
+            self._stopping = sess.to_dict(self.clock_ns()) | {"stopping": True, "stop_reason": reason}
             # the sync thread finishes the recording's epoch (pending frames decided and written) before
             # the file is closed, so the recording ends exactly as its replay does; no raw item can slip
             # in behind the request
@@ -573,20 +584,25 @@ class Pipeline:
                 self.raw_epoch = -1
                 self.epoch += 1  # items read from now on belong to no recording
                 queued = self._sync_thread.is_alive() and self.sync_in.put(req)
-        if queued:
-            if not req.done.wait(10.0):
-                log.error("the sync thread did not finish the recording's last frames within 10 s")
-        elif self._sync_thread.is_alive():
-            log.warning("sync queue full at record stop: the last frames of the recording stay unannotated")
-        with self._lock:
-            self.recorder = None
-            self.session = None
-            self.results_epoch = -1
-        sess.stopped_ns = self.clock_ns()
-        sess.stop_reason = reason
-        rec_summary = rec.close(reason)
-        summary = sess.to_dict() | {"writer": rec_summary}
-        self.last_session = summary
+        try:
+            if queued:
+                if not req.done.wait(10.0):
+                    log.error("the sync thread did not finish the recording's last frames within 10 s")
+            elif self._sync_thread.is_alive():
+                log.warning("sync queue full at record stop: the last frames of the recording stay unannotated")
+            with self._lock:
+                self.recorder = None
+                self.session = None
+                self.results_epoch = -1
+            reason = rec.error or reason  # the writer may have failed while the last frames were written
+            sess.stopped_ns = self.clock_ns()
+            sess.stop_reason = reason
+            rec_summary = rec.close(reason)
+            summary = sess.to_dict() | {"writer": rec_summary}
+            self.last_session = summary
+        finally:
+            with self._lock:
+                self._stopping = None
         log.info("recording stopped (%s): %s", reason, summary.get("file"))
         return summary
 
@@ -604,9 +620,9 @@ class Pipeline:
     def check_recorder(self) -> str | None:
         """If the open recorder failed (disk full, I/O error), stop it cleanly; returns the reason."""
         rec = self.recorder
-        if rec is not None and rec.error:
+        if rec is not None and rec.error and self._stopping is None:
             reason = rec.error
-            self.event("error", f"recording stopped: {reason}")
+            self.event("error", f"recorder failed: {reason}; stopping the recording")
             try:
                 self.stop_recording(reason)
             except RuntimeError:
