@@ -83,15 +83,12 @@ def build_devices(config: Config, *, pace: str | None = None, loop: bool | None 
 
 def warm_up_codecs() -> None:
     """Compile the depth codecs (numba) now, not at the first ``record start``: loading or compiling them
-    takes seconds, which a control request must not wait for."""
-    import numpy as np
+    takes seconds, which a control request must not wait for. The writer's own warm-up (``codecs.warm_up``:
+    every codec, the preview, read-only frames and bytes payloads) is the one run here, so a record start
+    compiles nothing more."""
+    from bighand_capture.recording.codecs import warm_up
 
-    from bighand_capture.recording.codecs import DEFAULT_CODEC, DepthEncoder, decode_depth
-
-    img = np.zeros((16, 16), np.uint16)
-    img[4:8, 4:8] = 1000
-    data = DepthEncoder(DEFAULT_CODEC).encode(img)
-    decode_depth(data, DEFAULT_CODEC, 16, 16)
+    warm_up()
 
 
 def build_service(config: Config, shape: HandShape, calibration: Calibration, *, pace: str | None = None,
