@@ -9,14 +9,11 @@ must not crash, and what it reads of the rest of the file must equal what it rea
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.recording.hostile import bad_messages, splice_after_header, zstd_bomb_chunk
+from bighand_capture.sim.faults import bad_messages, run_tool, splice_after_header, zstd_bomb_chunk
 
 ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "fixtures" / "demo" / "session.mcap"
@@ -26,14 +23,7 @@ RSS_CAP_BYTES = 512 << 20  # FORMAT.md "Limits": one chunk (64 MiB) + one depth 
 
 
 def _run(tmp: Path, *args: str) -> tuple[int, int, str, str]:
-    """(exit code, peak RSS bytes, stdout, stderr) of ``bighand-capture ARGS`` in a child process."""
-    out, err = tmp / "stdout", tmp / "stderr"
-    with open(out, "wb") as fo, open(err, "wb") as fe:
-        p = subprocess.Popen([sys.executable, "-m", "bighand_capture.cli.main", *args], stdout=fo, stderr=fe,
-                             cwd=ROOT)
-        _pid, status, usage = os.wait4(p.pid, 0)
-        p.returncode = os.waitstatus_to_exitcode(status)
-    return p.returncode, usage.ru_maxrss * 1024, out.read_text(), err.read_text()
+    return run_tool(tmp, *args, cwd=ROOT)
 
 
 @pytest.fixture(scope="module")

@@ -12,23 +12,20 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import zstandard
-from mcap.records import Chunk
 
 from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.reader import (
-
+    MAX_CHUNK_UNCOMPRESSED_BYTES,
     Integrity,
     RecordingReader,
     scan_records,
 )
 from bighand_capture.recording.recover import recover_file
+from bighand_capture.sim.faults import bad_messages, lying_zstd_chunk, splice_after_header, zstd_bomb_chunk
 
 from .helpers import write_session
-from .hostile import bad_messages, splice_after_header, zstd_bomb_chunk
 
 MiB = 1 << 20
-MAX_CHUNK_UNCOMPRESSED_BYTES = 64 * MiB  # FORMAT.md "Limits" (reader.MAX_CHUNK_UNCOMPRESSED_BYTES)
 
 
 def _peak_bytes(fn: Callable[[], Any]) -> tuple[int, Any]:
@@ -48,19 +45,10 @@ def clean(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def _lying_zstd_header(frame_bytes: int) -> Chunk:
-    """A chunk declaring 1000 bytes whose zstd frame header declares ``frame_bytes``."""
-    cobj = zstandard.ZstdCompressor(write_content_size=True).compressobj(size=frame_bytes)
-    block = bytes(MiB)
-    data = b"".join(cobj.compress(block) for _ in range(frame_bytes // MiB)) + cobj.flush()
-    return Chunk(compression="zstd", data=data, message_start_time=0, message_end_time=0, uncompressed_crc=0,
-                 uncompressed_size=1000)
-
-
 @pytest.mark.parametrize("bomb", ["honest", "lying_frame_header"])
 def test_chunk_bomb_is_refused_before_decompressing(tmp_path: Path, clean: Path, bomb: str) -> None:
     declared = 4 * MAX_CHUNK_UNCOMPRESSED_BYTES
-    chunk = zstd_bomb_chunk(declared) if bomb == "honest" else _lying_zstd_header(declared)
+    chunk = zstd_bomb_chunk(declared) if bomb == "honest" else lying_zstd_chunk(declared)
     assert len(chunk.data) < MiB  # a small file ...
     hostile = tmp_path / "bomb.mcap"
     at = splice_after_header(clean, hostile, [chunk])

@@ -7,18 +7,17 @@ else by searching for a consistently framed chunk whose CRC matches. Checked thr
 
 from __future__ import annotations
 
-import io
 import struct
 from pathlib import Path
 
 import pytest
-from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
-from mcap.records import Chunk, Message
+from mcap.records import Message
 
 from bighand_capture.cli.main import main
-from bighand_capture.recording.reader import _chunk_records, scan_records
+from bighand_capture.recording.reader import scan_records
 from bighand_capture.recording.recover import recover_file
+from bighand_capture.sim.faults import chunk_message_counts
 
 from .helpers import write_session
 
@@ -28,19 +27,6 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("resync") / "s.mcap"
     write_session(path, n_frames=40, chunk_max_bytes=6_000)
     return path
-
-
-def _chunks(path: Path) -> list[tuple[int, int]]:
-    """(offset, messages) of every chunk, from the file's own summary."""
-    data = path.read_bytes()
-    with open(path, "rb") as f:
-        indexes = make_reader(f).get_summary().chunk_indexes
-    out = []
-    for ci in sorted(indexes, key=lambda c: c.chunk_start_offset):
-        body = data[ci.chunk_start_offset + 9: ci.chunk_start_offset + ci.chunk_length]
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-        out.append((ci.chunk_start_offset, sum(isinstance(r, Message) for r in _chunk_records(chunk))))
-    return out
 
 
 def _messages(path: Path) -> int:
@@ -73,7 +59,7 @@ def test_header_length_of_2_pow_63_loses_nothing_with_an_intact_summary(tmp_path
 @pytest.mark.parametrize("which", ["first", "middle"])
 def test_bad_chunk_length_costs_that_chunk_only(tmp_path: Path, recording: Path, summary: str,
                                                 which: str) -> None:
-    chunks = _chunks(recording)
+    chunks = chunk_message_counts(recording)
     assert len(chunks) >= 6
     k = 0 if which == "first" else len(chunks) // 2
     at, lost = chunks[k]
@@ -95,7 +81,7 @@ def test_bad_chunk_length_costs_that_chunk_only(tmp_path: Path, recording: Path,
 def test_recover_exits_non_zero_when_nothing_was_recovered(tmp_path: Path, recording: Path,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
     only_head = tmp_path / "head.mcap"
-    only_head.write_bytes(recording.read_bytes()[: _chunks(recording)[0][0]])
+    only_head.write_bytes(recording.read_bytes()[: chunk_message_counts(recording)[0][0]])
     assert main(["recover", str(only_head), "-o", str(tmp_path / "out.mcap")]) == 1
     assert "no message could be recovered" in capsys.readouterr().err
     assert main(["recover", str(recording), "-o", str(tmp_path / "ok.mcap")]) == 0

@@ -8,20 +8,15 @@ from __future__ import annotations
 
 import logging
 import socket
-import threading
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 MAX_CONNECTIONS = 64  # bighand_capture.service.control.MAX_CONNECTIONS (32 before issue 14)
 MAX_REQUESTS_PER_TURN = 8
 
-from bighand_capture.service.control import (
-    ControlClient,
-    ControlError,
-    ControlServer,
-)
+from bighand_capture.service.control import ControlClient, ControlServer
+from bighand_capture.sim.faults import GatedHandler, connect_burst
 
 
 class FakeClock:
@@ -35,24 +30,6 @@ class FakeClock:
 
     def advance_s(self, seconds: float) -> None:
         self.now_ns += int(seconds * 1e9)
-
-
-class GatedHandler:
-    """Records every request id in order; a request with id "gate" blocks the server thread until released."""
-
-    def __init__(self) -> None:
-        self.order: list[Any] = []
-        self.entered = threading.Event()
-        self.release = threading.Event()
-
-    def __call__(self, req: dict[str, Any]) -> dict[str, Any]:
-        self.order.append(req.get("id"))
-        if req.get("id") == "gate":
-            self.entered.set()
-            assert self.release.wait(30), "test never released the gate"
-        if req["cmd"] in ("status", "record.stop"):
-            return {"cmd": req["cmd"]}
-        raise ControlError("unknown_command", req["cmd"])
 
 
 @pytest.fixture
@@ -136,17 +113,8 @@ def test_connect_burst_queues_instead_of_being_refused(server: ControlServer, ga
     with _connected(server.path) as first:
         first.sendall(b'{"cmd":"status","id":"gate"}\n')
         assert gated.entered.wait(10)
-        refused = 0
         try:
-            for _ in range(200):
-                s = socket.socket(socket.AF_UNIX)
-                socks.append(s)
-                s.setblocking(False)
-                try:
-                    s.connect(str(server.path))
-                except BlockingIOError:  # a Unix socket's full backlog: EAGAIN
-                    refused += 1
-            assert refused == 0
+            assert connect_burst(server.path, 200, socks) == 0
         finally:
             gated.release.set()
             for s in socks:
