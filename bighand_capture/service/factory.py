@@ -19,7 +19,7 @@ from bighand_capture.service.config import Config
 from bighand_capture.service.daemon import Service
 from bighand_capture.service.devices import DepthSource, TrackerSource
 from bighand_capture.service.mock import MockWorld
-from bighand_capture.service.pipeline import Pipeline
+from bighand_capture.service.pipeline import MERGE_STALL_NS, Pipeline
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.recorder import SessionRecorder
 from bighand_capture.service.sessions import SessionInfo
@@ -96,10 +96,12 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                   disk_free_bytes: Callable[[Path], int] | None = None,
                   open_file: Callable[[Path], Any] | None = None,
                   trackers: list[TrackerSource] | None = None, camera: DepthSource | None = None,
-                  usb_backend: Any = None, v4l2_os_layer: Any = None) -> Built:
+                  usb_backend: Any = None, v4l2_os_layer: Any = None,
+                  merge_stall_ns: int = MERGE_STALL_NS) -> Built:
     """Wire devices -> pipeline -> service for ``config`` (devices may be passed in by tests).
 
-    ``usb_backend`` / ``v4l2_os_layer``: see ``build_devices`` (None: real hardware)."""
+    ``usb_backend`` / ``v4l2_os_layer``: see ``build_devices`` (None: real hardware). ``merge_stall_ns``:
+    see ``pipeline.MERGE_STALL_NS`` (tests of bit-for-bit replay under load raise it)."""
     world = None
     if trackers is None or camera is None:
         trackers, camera, world = build_devices(config, pace=pace, loop=loop, usb_backend=usb_backend,
@@ -136,7 +138,7 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
 
     pipeline = Pipeline(trackers, camera, processor, recorder_factory, sync_queue_capacity=config.queues.sync_items,
                         clock_ns=clock_ns, status_interval_s=config.service.status_interval_s,
-                        n_units=len(config.tracker.units))
+                        n_units=len(config.tracker.units), merge_stall_ns=merge_stall_ns)
     service = Service(config, pipeline, control=control, warm_up=warm_up_codecs)
     service.model_files = model_files  # the same dict: record_start updates it when a reloaded model applies
     return Built(service, pipeline, processor, world)

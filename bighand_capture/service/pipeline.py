@@ -55,6 +55,12 @@ from drivers.trakstar.types import SensorFlags
 
 log = logging.getLogger(__name__)
 
+# Stream time a silent device may hold the merge back (ArrivalMerger.stall_ns). Live, a reader thread starved
+# longer than this by the scheduler is taken for stalled: its items are then released late (counted in the
+# status as queues.sync.late) and a replay, which merges strictly by arrival, can differ for those frames.
+# Tests of bit-for-bit replay on a loaded machine pass a larger value.
+MERGE_STALL_NS = 100_000_000
+
 ClockNs = Callable[[], int]
 RECENT_NS = 10_000_000_000  # "recent" window of the status (drops in the last 10 s)
 SYNC_WAIT_S = 0.1  # longest wait of the sync loop for input (its heartbeat turns at least this often)
@@ -303,15 +309,17 @@ class Pipeline:
     def __init__(self, trackers: list[TrackerSource], camera: DepthSource, processor: Processor,
                  recorder_factory: RecorderFactory, *, sync_queue_capacity: int = 8192,
                  clock_ns: ClockNs = time.monotonic_ns, status_interval_s: float = 1.0,
-                 on_event: Callable[[str, str], None] | None = None, n_units: int | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None, n_units: int | None = None,
+                 merge_stall_ns: int = MERGE_STALL_NS) -> None:
         self.clock_ns = clock_ns
+        self.merge_stall_ns = merge_stall_ns
         self.processor = processor
         self.recorder_factory = recorder_factory
         self.status_interval_s = status_interval_s
         self.sync_in: BoundedQueue[Any] = BoundedQueue("sync", sync_queue_capacity)
         # merge index: tracker units 0..n-1 (a hardware source may carry several units), camera n
         self.n_trackers = n_units if n_units is not None else len(trackers)
-        self.merger = ArrivalMerger(self.n_trackers + 1)  # sync-thread only
+        self.merger = ArrivalMerger(self.n_trackers + 1, merge_stall_ns)  # sync-thread only
         self._events: list[tuple[str, str]] = []
         self._event_cb = on_event
         # Epochs: each record start and stop begins a new one. Items are tagged with the epoch they were read
@@ -451,7 +459,7 @@ class Pipeline:
         if flushed is not None:
             flushed()
         self._sync_epoch = epoch
-        self.merger = ArrivalMerger(self.n_trackers + 1)
+        self.merger = ArrivalMerger(self.n_trackers + 1, self.merge_stall_ns)
         # the sources restart their report counters at 0 in the new epoch (DeviceThread -> rebase)
         preroll = self.processor.clock_preroll().with_counters_restarted()
         rec = self.recorder

@@ -74,6 +74,8 @@ class PacedFakeV4L2(FakeV4L2):
         return super().select(rlist, timeout_s)
 
 
+STARVATION_TOLERANT_STALL_NS = 30_000_000_000  # 30 s of stream time (pipeline.MERGE_STALL_NS is 100 ms)
+
 def depth_frames(n: int) -> list[FakeFrame]:
     """``n`` frames of a seeded scene (a tilted plane with invalid pixels), two images alternating."""
     rng = np.random.default_rng(11)
@@ -124,8 +126,10 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
     results, loaded = run_checks(config, usb_backend=usb_units, v4l2_os_layer=camera_layer)
     assert {r.name for r in results} >= {"tracker unit 0", "tracker unit 1", "tracker unit 0 connects",
                                          "tracker unit 1 connects", "camera"}
+    # a reader thread starved by a loaded machine must not be taken for a stalled unit (100 ms by default):
+    # the live merge would then differ from replay's for reasons of scheduling, not of the code under test
     built = build_service(config, loaded.shape, loaded.calibration, usb_backend=usb_units,
-                          v4l2_os_layer=camera_layer)
+                          v4l2_os_layer=camera_layer, merge_stall_ns=STARVATION_TOLERANT_STALL_NS)
     assert isinstance(built.pipeline.devices[0].source, HardwareTrackerSource)
     p = built.pipeline
     built.service.start()
@@ -137,6 +141,7 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
         wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
         st = built.service.status()
         summary = p.stop_recording()
+        late = p.status()["queues"]["sync"]["late"]
     finally:
         built.service.shutdown()
     dev = st["devices"][0]
@@ -161,6 +166,7 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
     out = tmp_path / "replayed.mcap"
     res = replay_recording(path, out)
     assert res.frames == frames and res.reads > 0
+    assert late == 0  # the premise of bit-for-bit: the live merge was the arrival order
     assert annotations(out) == recorded
 
 

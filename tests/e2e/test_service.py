@@ -210,13 +210,15 @@ def test_writer_behind_overflow_is_counted_and_shown(service_built) -> None:
 
 def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_path: Path) -> None:
     """Live capture: the service has been running before record start and keeps running after stop."""
-    built = service_built(config_kw={"pace": "realtime", "loop": True})
+    # a reader thread starved by a loaded machine must not be taken for a stalled device (100 ms by
+    # default): the live merge would then differ from replay's for reasons of scheduling
+    built = service_built(config_kw={"pace": "realtime", "loop": True}, merge_stall_ns=30_000_000_000)
     p = built.pipeline
     wait_for(lambda: p.status()["devices"][2]["items"] > 30, what="the devices to stream")
     built.service.handle({"cmd": "record.start", "subject": "s01", "session": "mid"})
     wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
-    late = p.status()["queues"]["sync"]["late"]
     summary = p.stop_recording()
+    late = p.status()["queues"]["sync"]["late"]
     path = Path(summary["files"][0])
     recorded = annotations(path)
     report = inspect_recording([path])
@@ -227,7 +229,8 @@ def test_recording_started_mid_stream_replays_bit_for_bit(service_built, tmp_pat
     assert len(prerolls) == 1 and len(prerolls[0].host_ns) > 30 and prerolls[0].camera_domain
     out = tmp_path / "replayed.mcap"
     res = replay_recording(path, out)
-    assert annotations(out) == recorded, f"merger late items: {late}"
+    assert late == 0  # the premise of bit-for-bit: the live merge was the arrival order
+    assert annotations(out) == recorded
     # the recording's clocks carried on from the pre-roll: no tracker counter reset at its start (the
     # sources restart their counters at 0 there; the pre-roll's are renumbered to end at -1)
     assert res.status["timing"]["preroll_s"] > 0
