@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -46,7 +47,8 @@ from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
-from bighand_capture.recording.codecs import DepthCodecError, decode_depth
+from bighand_capture.recording.codecs import DepthCodecError, check_depth_size, decode_depth
+from bighand_capture.recording.resync import Summary, chunk_framing_ok, next_chunk, read_summary
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -81,6 +83,11 @@ class Integrity:
     salvaged_messages: int = (
         0  # whole messages read from the cut chunk (CRC not checkable)
     )
+    # messages on a known topic that could not be decoded (invalid protobuf, another encoding, a depth
+    # image that does not decode): flagged in errors, counted here, skipped by the readers
+    messages_undecodable: int = 0
+    resyncs: int = 0  # corrupt records skipped by resynchronising on the next whole chunk
+    bytes_skipped: int = 0  # bytes between a corrupt record and the whole record found after it
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -113,6 +120,10 @@ class Integrity:
             )
         if self.chunks_bad:
             parts.append(f"{self.chunks_bad} corrupt chunks skipped")
+        if self.resyncs:
+            parts.append(f"{self.resyncs} corrupt records skipped ({self.bytes_skipped} bytes)")
+        if self.messages_undecodable:
+            parts.append(f"{self.messages_undecodable} undecodable messages skipped")
         parts.extend(self.errors)
         return "; ".join(parts)
 
@@ -133,6 +144,9 @@ class Integrity:
             else None,
             "lost_uncompressed_bytes": self.lost_uncompressed_bytes,
             "salvaged_messages": self.salvaged_messages,
+            "messages_undecodable": self.messages_undecodable,
+            "resyncs": self.resyncs,
+            "bytes_skipped": self.bytes_skipped,
             "errors": list(self.errors),
         }
 
@@ -185,17 +199,25 @@ def _salvage_cut_chunk(body: bytes, integ: Integrity) -> Iterator[Any]:
         return
     compression = body[32 : 32 + clen].decode("utf-8", "replace")
     payload = body[head:]
+    # never more than the chunk declared, and never more than the cap (the declared size may be garbage)
+    (declared,) = struct.unpack_from("<Q", body, 16)
+    limit = min(declared, MAX_CHUNK_UNCOMPRESSED_BYTES)
     try:
         if compression == "":
-            inner = payload
+            inner = payload[:limit]
         elif compression == "lz4":
             import lz4.frame
 
-            inner = lz4.frame.LZ4FrameDecompressor().decompress(payload)
+            inner = lz4.frame.LZ4FrameDecompressor().decompress(payload, max_length=limit)
         elif compression == "zstd":
             import zstandard
 
-            inner = zstandard.ZstdDecompressor().decompressobj().decompress(payload)
+            reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(payload))
+            parts, got = [], 0
+            while got < limit and (part := reader.read(min(1 << 20, limit - got))):
+                parts.append(part)
+                got += len(part)
+            inner = b"".join(parts)
         else:
             return
     except Exception as exc:  # noqa: BLE001 - partial streams may fail; then nothing is salvaged
@@ -223,6 +245,56 @@ def _salvage_cut_chunk(body: bytes, integ: Integrity) -> Iterator[Any]:
 
 _MESSAGE_FIXED = struct.Struct("<HIQQ")  # Message record: channel id, sequence, log time, publish time
 
+# The largest decompressed chunk this reader accepts (FORMAT.md "Limits"). The writer closes a chunk at
+# chunk_max_bytes (at most MAX_CHUNK_UNCOMPRESSED_BYTES / 2) plus one message, so no file of ours comes near
+# it; a chunk declaring more is refused before anything is allocated (a 33 KB zstd chunk can declare GBs).
+MAX_CHUNK_UNCOMPRESSED_BYTES = 64 * 1024 * 1024
+
+
+def _check_chunk_size(declared: int) -> None:
+    if declared > MAX_CHUNK_UNCOMPRESSED_BYTES:
+        raise RecordingError(f"chunk declares {declared} uncompressed bytes, more than the "
+                             f"{MAX_CHUNK_UNCOMPRESSED_BYTES} this reader accepts (corrupt or hostile)")
+
+
+def _decompress_chunk(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed to exactly its declared size (capped) or a RecordingError.
+
+    The declared size is checked against the cap before decompressing, the zstd frame's own declared
+    size against the chunk's (zstandard allocates what the frame header says), and the output is
+    limited to the declared size, so no chunk costs more than MAX_CHUNK_UNCOMPRESSED_BYTES of memory.
+    """
+    declared = chunk.uncompressed_size
+    if chunk.compression == "":
+        if declared != len(chunk.data):
+            raise RecordingError(f"uncompressed chunk declares {declared} bytes but holds {len(chunk.data)}")
+        return bytes(chunk.data)
+    _check_chunk_size(declared)
+    if chunk.compression == "zstd":
+        import zstandard
+
+        try:
+            framed = zstandard.frame_content_size(chunk.data)
+            if framed not in (-1, declared):
+                raise RecordingError(f"zstd frame declares {framed} bytes, the chunk {declared}")
+            data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=declared)
+        except zstandard.ZstdError as exc:
+            raise RecordingError(f"zstd chunk does not decompress within its declared {declared} bytes: "
+                                 f"{exc}") from None
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        d = lz4.frame.LZ4FrameDecompressor()
+        data = d.decompress(chunk.data, max_length=declared)
+        if not d.eof:
+            raise RecordingError(f"lz4 chunk decompresses to more than its declared {declared} bytes "
+                                 f"(or is cut short)")
+    else:
+        raise RecordingError(f"chunk compression {chunk.compression!r} is not supported (zstd, lz4 or none)")
+    if len(data) != declared:
+        raise RecordingError(f"{chunk.compression} chunk decompresses to {len(data)} bytes, declares {declared}")
+    return data
+
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
     """The Schema, Channel and Message records of a chunk (what mcap's ``breakup_chunk`` returns).
@@ -233,18 +305,7 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
     zstd, lz4, none; a CRC of 0 means not computed). Raises on a bad CRC, an unknown compression or
     a record running past the chunk's end: nothing of such a chunk is returned.
     """
-    if chunk.compression == "zstd":
-        import zstandard
-
-        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = bytes(chunk.data)
-    else:
-        raise RecordingError(f"chunk compression {chunk.compression!r} is not supported (zstd, lz4 or none)")
+    data = _decompress_chunk(chunk)
     if chunk.uncompressed_crc != 0:
         crc = zlib.crc32(data)
         if crc != chunk.uncompressed_crc:
@@ -283,6 +344,17 @@ def _scan_view(
         )
     pos = MAGIC_SIZE
     integ.valid_bytes = pos
+    summary: Summary | None = None  # read on the first corrupt record only (a long file's summary is large)
+    summary_read = summary_channels_given = False
+
+    def chunk_is_whole(off: int) -> bool:  # a resync candidate: parses, decompresses, CRC matches
+        (n,) = struct.unpack_from("<Q", data, off + 1)
+        try:
+            _chunk_records(Chunk.read(ReadDataStream(io.BytesIO(view[off + 9: off + 9 + n]))))
+        except Exception:  # noqa: BLE001 - not a chunk after all
+            return False
+        return True
+
     while True:
         if pos + _RECORD_HEADER.size > len(data):
             if pos < len(data):
@@ -290,7 +362,34 @@ def _scan_view(
             break
         op, length = _RECORD_HEADER.unpack_from(data, pos)
         body_start = pos + _RECORD_HEADER.size
-        if body_start + length > len(data):
+        bad = _framing_problem(data, pos, op, length)
+        record = None
+        if bad is None:
+            stream = ReadDataStream(io.BytesIO(view[body_start: body_start + length]))  # copies one record
+            try:
+                record = _parse(op, stream, length)
+            except Exception as exc:  # noqa: BLE001 - corrupt: resynchronise below
+                bad = f"unparseable: {exc}"
+        if bad is not None:
+            if not summary_read:
+                summary, summary_read = read_summary(data), True
+            nxt = next_chunk(data, pos, summary, chunk_is_whole)
+            if nxt is not None:  # a corrupt record, not the end of the file: skip to the next whole one
+                integ.resyncs += 1
+                integ.bytes_skipped += nxt - pos
+                _add_error(integ, f"corrupt {_opcode_name(op)} record at byte {pos} ({bad}): skipped "
+                                  f"{nxt - pos} bytes to the next whole record at byte {nxt}"
+                                  + (" (from the summary's chunk index)" if summary is not None else ""))
+                if summary is not None and not summary_channels_given:  # the lost part may have defined them
+                    summary_channels_given = True
+                    yield from summary.schemas
+                    yield from summary.channels
+                pos = nxt
+                continue
+        if bad is not None and body_start + length <= len(data):
+            integ.errors.append(f"unparseable {_opcode_name(op)} record at byte {pos}: {bad}")
+            break
+        if bad is not None:
             integ.truncated_record = _opcode_name(op)
             if op == Opcode.CHUNK and body_start + 24 <= len(data):
                 start, end, usize = struct.unpack_from("<QQQ", data, body_start)
@@ -299,16 +398,6 @@ def _scan_view(
                 if salvage:
                     for r in _salvage_cut_chunk(bytes(view[body_start:]), integ):
                         yield r
-            break
-        stream = ReadDataStream(
-            io.BytesIO(view[body_start : body_start + length])
-        )  # copies one record
-        try:
-            record = _parse(op, stream, length)
-        except Exception as exc:  # noqa: BLE001 - a corrupt record ends the readable part
-            integ.errors.append(
-                f"unparseable {_opcode_name(op)} record at byte {pos}: {exc}"
-            )
             break
         pos = body_start + length
         if isinstance(record, Chunk):
@@ -338,6 +427,22 @@ def _scan_view(
                 integ.messages += 1
             yield record
         integ.valid_bytes = pos
+
+
+def _framing_problem(data: Any, pos: int, op: int, length: int) -> str | None:
+    """Why the record header at ``pos`` cannot be right (None when it can): past the end of the file, an
+    opcode MCAP does not define (below the user range 0x80), or a chunk whose fields disagree with its length.
+    """
+    if pos + _RECORD_HEADER.size + length > len(data):
+        return f"length {length} runs past the end of the file"
+    if op < 0x80:
+        try:
+            Opcode(op)
+        except ValueError:
+            return f"opcode 0x{op:02x} is not an MCAP record"
+    if op == Opcode.CHUNK and not chunk_framing_ok(data, pos):
+        return f"chunk fields disagree with its length {length}"
+    return None
 
 
 def _parse(op: int, stream: ReadDataStream, length: int) -> Any:
@@ -449,6 +554,29 @@ class DepthEvent:
     capture_ns: int
 
 
+def _metadata_from_summary(path: Path) -> tuple[dict[str, dict[str, str]], dict[str, tuple[str, bytes]]]:
+    """Metadata records and attachments of an MCAP file, found through its summary's indexes.
+
+    Empty when the file has no readable summary (a file cut by a crash keeps its metadata at the head,
+    where the writer puts it). Uses the mcap library's seeking reader, which reads only the indexed records.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import SeekingReader
+
+    meta: dict[str, dict[str, str]] = {}
+    attachments: dict[str, tuple[str, bytes]] = {}
+    try:
+        with open(path, "rb") as f:
+            reader = SeekingReader(f)
+            for m in reader.iter_metadata():
+                meta.setdefault(m.name, dict(m.metadata))
+            for a in reader.iter_attachments():
+                attachments.setdefault(a.name, (a.media_type, bytes(a.data)))
+    except (McapError, OSError, ValueError, EOFError):
+        return {}, {}
+    return meta, attachments
+
+
 class RecordingReader:
     """Reads one file or a rotated set (pass the files, or one first file with ``rotated=True``).
 
@@ -476,7 +604,9 @@ class RecordingReader:
     def read_session(self) -> Any:
         """The ``writer.SessionInfo`` of the recording (metadata + attachments of its first file).
 
-        Reads only up to the first message: the writer puts metadata and attachments first.
+        Reads only up to the first message when the metadata comes first (as the writer puts it); a valid
+        MCAP file whose metadata follows its messages is read through its summary's metadata and attachment
+        indexes (FORMAT.md: a reader must not assume the order).
         """
         from bighand_capture.recording.writer import SessionInfo
 
@@ -489,6 +619,17 @@ class RecordingReader:
                 attachments[rec.name] = (rec.media_type, rec.data)
             elif isinstance(rec, Message):
                 break
+        if not meta:
+            indexed_meta, indexed_att = _metadata_from_summary(self.paths[0])
+            meta = dict(indexed_meta.get("session", {}))
+            for name, (media_type, data) in indexed_att.items():
+                attachments.setdefault(name, (media_type, data))
+        if not meta:  # no usable summary either (a cut or damaged file): look through the whole file
+            for rec in scan_records(self.paths[0]):
+                if isinstance(rec, Metadata) and rec.name == "session" and not meta:
+                    meta = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    attachments.setdefault(rec.name, (rec.media_type, rec.data))
         if not meta:
             raise RecordingError(
                 f"{self.paths[0]} has no 'session' metadata: not a bighand-capture recording"
@@ -510,6 +651,12 @@ class RecordingReader:
                 self.attachments.setdefault(rec.name, rec.data)
             elif isinstance(rec, Message):
                 break
+        if "session" not in self.metadata:  # metadata after the messages: the summary indexes it
+            indexed_meta, indexed_att = _metadata_from_summary(self.paths[0])
+            for name, values in indexed_meta.items():
+                self.metadata.setdefault(name, values)
+            for name, (_media_type, data) in indexed_att.items():
+                self.attachments.setdefault(name, data)
 
     def problems(self) -> list[str]:
         """Human descriptions of every file that was not whole (after an iteration)."""
@@ -521,14 +668,20 @@ class RecordingReader:
     ) -> Iterator[tuple[str, int, Any, Path]]:
         """(topic, log_time_ns, decoded protobuf message, file) in file order, for the given topics.
 
-        Topics may end in ``*`` (prefix match, e.g. ``/tracker/*``); unknown topics are skipped.
+        Topics may end in ``*`` (prefix match, e.g. ``/tracker/*``); unknown topics are skipped. A message
+        on a known topic that is not valid protobuf of its schema, or whose channel is not protobuf-encoded
+        (e.g. JSON), is flagged and counted in its file's ``integrity`` (``messages_undecodable``) and
+        skipped: one bad message costs that message, not the rest of the file.
         """
-        for topic, log_time, data, path in self.iter_encoded(topics):
+        for topic, log_time, data, path, encoding in self._iter_channel_messages(topics):
             try:
                 cls = S.message_class_for(topic)
             except KeyError:
                 continue
-            yield topic, log_time, cls.FromString(data), path
+            integ = next(i for i in self.integrity if i.path == path)
+            msg = decode_or_flag(integ, topic, log_time, data, encoding, cls)
+            if msg is not None:
+                yield topic, log_time, msg, path
 
     # ------------------------------------------------------------------ annotated frames
     def iter_annotated_frames(
@@ -569,18 +722,12 @@ class RecordingReader:
             if topic == S.TOPIC_DEPTH_META:
                 pending_meta[(path, t)] = msg
                 per_file[path] += 1
-            elif topic == S.TOPIC_DEPTH_COMPRESSED:
+            elif topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
                 try:
-                    pending_img[(path, t)] = decode_depth(
-                        msg.data, msg.codec, msg.width, msg.height
-                    )
-                except (
-                    DepthCodecError
-                ) as exc:  # e.g. a salvaged message: flag, count, go on
+                    pending_img[(path, t)] = _depth_image(topic, msg)
+                except DepthCodecError as exc:  # e.g. a salvaged message: flag, count, go on
                     stats["frames_undecodable"] += 1
-                    self._note(path, f"depth frame {msg.sequence} not decodable: {exc}")
-            elif topic == S.TOPIC_DEPTH:
-                pending_img[(path, t)] = _raw_image_array(msg)
+                    self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
             elif topic == S.TOPIC_ANNOTATION:
                 ann = S.annotation_from_proto(msg)
                 if ann.sync_class == "rejected" and not include_rejected:
@@ -643,11 +790,11 @@ class RecordingReader:
             out.append(f"{p['frames_undecodable']} depth frames could not be decoded")
         return out
 
-    def _note(self, path: Path, message: str) -> None:
-        """Record a finding on the Integrity of ``path`` (bounded: counts after 100 messages)."""
+    def _flag_undecodable(self, path: Path, message: str) -> None:
+        """Count an undecodable message on the Integrity of ``path`` and say why (bounded after 100)."""
         for integ in self.integrity:
             if integ.path == path:
-                _add_error(integ, message)
+                flag_undecodable(integ, message)
                 return
 
     # ------------------------------------------------------------------ raw channels
@@ -655,23 +802,30 @@ class RecordingReader:
         self, topics: Iterable[str] | None = None
     ) -> Iterator[tuple[str, int, bytes, Path]]:
         """(topic, log_time_ns, serialised message bytes, file) in file order, without decoding."""
+        for topic, log_time, data, path, _encoding in self._iter_channel_messages(topics):
+            yield topic, log_time, data, path
+
+    def _iter_channel_messages(
+        self, topics: Iterable[str] | None
+    ) -> Iterator[tuple[str, int, bytes, Path, str]]:
+        """``iter_encoded`` plus each message's channel encoding (a known topic may come in another one)."""
         wanted = None if topics is None else set(topics)
         self.integrity = []
         for path in self.paths:
             integ = Integrity(path)
             self.integrity.append(integ)
-            channels: dict[int, str] = {}
+            channels: dict[int, tuple[str, str]] = {}
             for rec in scan_records(path, integ):
                 if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
+                    channels[rec.id] = (rec.topic, rec.message_encoding)
                 elif isinstance(rec, Message):
-                    topic = channels.get(rec.channel_id)
+                    topic, encoding = channels.get(rec.channel_id, (None, ""))
                     if topic is None:
                         _add_error(
                             integ, f"message on unknown channel id {rec.channel_id}"
                         )
                     elif wanted is None or topic in wanted or _matches(topic, wanted):
-                        yield topic, rec.log_time, rec.data, path
+                        yield topic, rec.log_time, rec.data, path, encoding
                 elif isinstance(rec, Metadata):
                     self.metadata.setdefault(rec.name, rec.metadata)
                 elif isinstance(rec, Attachment):
@@ -741,12 +895,11 @@ class RecordingReader:
                         DepthEvent(depth_frame_from(msg, no_image), msg.capture_ns),
                     )
                     latest = msg.host_ns
-            elif topic == S.TOPIC_DEPTH_COMPRESSED:
-                pending_img[(path, t)] = decode_depth(
-                    msg.data, msg.codec, msg.width, msg.height
-                )
-            elif topic == S.TOPIC_DEPTH:
-                pending_img[(path, t)] = _raw_image_array(msg)
+            elif topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
+                try:
+                    pending_img[(path, t)] = _depth_image(topic, msg)
+                except DepthCodecError as exc:  # its metadata stays unpaired: the frame is lost, and said so
+                    self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
             for key in [k for k in pending_meta if k in pending_img]:
                 meta = pending_meta.pop(key)
                 push(
@@ -774,15 +927,47 @@ def _add_error(integ: Integrity, message: str) -> None:
         integ.errors.append("... more errors not listed")
 
 
+def flag_undecodable(integ: Integrity, message: str) -> None:
+    """Count one message that cannot be decoded in ``integ`` and say why (the message is skipped)."""
+    integ.messages_undecodable += 1
+    _add_error(integ, message)
+
+
+def decode_or_flag(integ: Integrity, topic: str, log_time_ns: int, data: bytes, encoding: str, cls: Any) -> Any:
+    """``cls.FromString(data)``, or None after flagging a non-protobuf channel or an invalid message."""
+    if encoding != "protobuf":
+        flag_undecodable(integ, f"message on {topic} at log time {log_time_ns} ns has encoding {encoding!r}, "
+                                f"expected protobuf: skipped")
+        return None
+    try:
+        return cls.FromString(data)
+    except DecodeError as exc:
+        flag_undecodable(integ, f"message on {topic} at log time {log_time_ns} ns is not a valid "
+                                f"{cls.DESCRIPTOR.full_name}: {exc}: skipped")
+        return None
+
+
 def _matches(topic: str, wanted: set[str]) -> bool:
     return any(w.endswith("*") and topic.startswith(w[:-1]) for w in wanted)
 
 
+def _depth_image(topic: str, msg: Any) -> np.ndarray:
+    """The depth image of a /camera/depth/compressed or /camera/depth message; DepthCodecError if bad."""
+    if topic == S.TOPIC_DEPTH_COMPRESSED:
+        return decode_depth(msg.data, msg.codec, msg.width, msg.height)
+    return _raw_image_array(msg)
+
+
 def _raw_image_array(msg: Any) -> np.ndarray:
+    """A /camera/depth RawImage as a (height, width) uint16 array; DepthCodecError if its sizes disagree."""
     if msg.encoding not in ("16UC1", "mono16"):
-        raise RecordingError(
+        raise DepthCodecError(
             f"/camera/depth RawImage has encoding {msg.encoding!r}, expected 16UC1"
         )
+    check_depth_size(msg.width, msg.height)
+    if msg.step < 2 * msg.width or msg.step % 2 or len(msg.data) != msg.height * msg.step:
+        raise DepthCodecError(f"/camera/depth RawImage of {msg.width}x{msg.height}, step {msg.step} "
+                              f"does not match its {len(msg.data)} bytes")
     return (
         np.frombuffer(msg.data, np.uint16)
         .reshape(msg.height, msg.step // 2)[:, : msg.width]
@@ -822,7 +1007,9 @@ __all__ = [
     "TrackerPortFlagsChange",
     "port_flags_change",
     "TrackerRead",
+    "decode_or_flag",
     "depth_frame_from",
+    "flag_undecodable",
     "rotated_set",
     "scan_records",
 ]

@@ -20,7 +20,7 @@ from bighand_capture.service.conventions import resolve_conventions
 from bighand_capture.service.daemon import Service
 from bighand_capture.service.devices import DepthSource, TrackerSource
 from bighand_capture.service.mock import MockWorld
-from bighand_capture.service.pipeline import Pipeline
+from bighand_capture.service.pipeline import MERGE_STALL_NS, Pipeline
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.recorder import SessionRecorder
 from bighand_capture.service.sessions import SessionInfo
@@ -86,15 +86,12 @@ def build_devices(config: Config, *, pace: str | None = None, loop: bool | None 
 
 def warm_up_codecs() -> None:
     """Compile the depth codecs (numba) now, not at the first ``record start``: loading or compiling them
-    takes seconds, which a control request must not wait for."""
-    import numpy as np
+    takes seconds, which a control request must not wait for. The writer's own warm-up (``codecs.warm_up``:
+    every codec, the preview, read-only frames and bytes payloads) is the one run here, so a record start
+    compiles nothing more."""
+    from bighand_capture.recording.codecs import warm_up
 
-    from bighand_capture.recording.codecs import DEFAULT_CODEC, DepthEncoder, decode_depth
-
-    img = np.zeros((16, 16), np.uint16)
-    img[4:8, 4:8] = 1000
-    data = DepthEncoder(DEFAULT_CODEC).encode(img)
-    decode_depth(data, DEFAULT_CODEC, 16, 16)
+    warm_up()
 
 
 def build_service(config: Config, shape: HandShape, calibration: Calibration, *, pace: str | None = None,
@@ -102,11 +99,13 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                   disk_free_bytes: Callable[[Path], int] | None = None,
                   open_file: Callable[[Path], Any] | None = None,
                   trackers: list[TrackerSource] | None = None, camera: DepthSource | None = None,
-                  usb_backend: Any = None, v4l2_os_layer: Any = None, session_preroll: bool = True) -> Built:
+                  usb_backend: Any = None, v4l2_os_layer: Any = None, session_preroll: bool = True,
+                  merge_stall_ns: int = MERGE_STALL_NS) -> Built:
     """Wire devices -> pipeline -> service for ``config`` (devices may be passed in by tests).
 
     ``usb_backend`` / ``v4l2_os_layer``: see ``build_devices`` (None: real hardware). ``session_preroll``:
-    mock devices start the clocks from their session's clock pre-roll (False: a cold start)."""
+    mock devices start the clocks from their session's clock pre-roll (False: a cold start).
+    ``merge_stall_ns``: see ``pipeline.MERGE_STALL_NS`` (tests of bit-for-bit replay under load raise it)."""
     world = None
     if trackers is None or camera is None:
         trackers, camera, world = build_devices(config, pace=pace, loop=loop, usb_backend=usb_backend,
@@ -152,7 +151,7 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
 
     pipeline = Pipeline(trackers, camera, processor, recorder_factory, sync_queue_capacity=config.queues.sync_items,
                         clock_ns=clock_ns, status_interval_s=config.service.status_interval_s,
-                        n_units=len(config.tracker.units),
+                        n_units=len(config.tracker.units), merge_stall_ns=merge_stall_ns,
                         initial_preroll=world.clock_preroll if world is not None and session_preroll else None)
     service = Service(config, pipeline, control=control, warm_up=warm_up_codecs)
     service.model_files = model_files  # the same dict: record_start updates it when a reloaded model applies

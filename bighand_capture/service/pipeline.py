@@ -55,6 +55,12 @@ from drivers.trakstar.types import SensorFlags
 
 log = logging.getLogger(__name__)
 
+# Stream time a silent device may hold the merge back (ArrivalMerger.stall_ns). Live, a reader thread starved
+# longer than this by the scheduler is taken for stalled: its items are then released late (counted in the
+# status as queues.sync.late) and a replay, which merges strictly by arrival, can differ for those frames.
+# Tests of bit-for-bit replay on a loaded machine pass a larger value.
+MERGE_STALL_NS = 100_000_000
+
 ClockNs = Callable[[], int]
 RECENT_NS = 10_000_000_000  # "recent" window of the status (drops in the last 10 s)
 SYNC_WAIT_S = 0.1  # longest wait of the sync loop for input (its heartbeat turns at least this often)
@@ -344,8 +350,10 @@ class Pipeline:
                  recorder_factory: RecorderFactory, *, sync_queue_capacity: int = 8192,
                  clock_ns: ClockNs = time.monotonic_ns, status_interval_s: float = 1.0,
                  on_event: Callable[[str, str], None] | None = None, n_units: int | None = None,
-                 initial_preroll: Callable[[], ClockPreroll] | None = None) -> None:
+                 initial_preroll: Callable[[], ClockPreroll] | None = None,
+                 merge_stall_ns: int = MERGE_STALL_NS) -> None:
         self.clock_ns = clock_ns
+        self.merge_stall_ns = merge_stall_ns
         # the clock history before the first item (mock devices playing a session that carries one), fed
         # to the clock models at start, before any item
         self.initial_preroll = initial_preroll
@@ -355,7 +363,7 @@ class Pipeline:
         self.sync_in: BoundedQueue[Any] = BoundedQueue("sync", sync_queue_capacity)
         # merge index: tracker units 0..n-1 (a hardware source may carry several units), camera n
         self.n_trackers = n_units if n_units is not None else len(trackers)
-        self.merger = ArrivalMerger(self.n_trackers + 1)  # sync-thread only
+        self.merger = ArrivalMerger(self.n_trackers + 1, merge_stall_ns)  # sync-thread only
         self._events: list[tuple[str, str]] = []
         self._event_cb = on_event
         # Epochs: each record start and stop begins a new one. Items are tagged with the epoch they were read
@@ -386,6 +394,7 @@ class Pipeline:
         self.recorder: Recorder | None = None
         self.session: SessionInfo | None = None
         self.last_session: dict[str, Any] | None = None
+        self._stopping: dict[str, Any] | None = None  # the stop in progress (one at a time), as answered
         self._stop = threading.Event()
         self._sync_thread = threading.Thread(target=self._sync_loop, name="sync", daemon=True)
         self.results_total = 0
@@ -503,7 +512,7 @@ class Pipeline:
         if flushed is not None:
             flushed()
         self._sync_epoch = epoch
-        self.merger = ArrivalMerger(self.n_trackers + 1)
+        self.merger = ArrivalMerger(self.n_trackers + 1, self.merge_stall_ns)
         # the sources restart their report counters at 0 in the new epoch (DeviceThread -> rebase)
         preroll = self.processor.clock_preroll().with_counters_restarted()
         rec = self.recorder
@@ -628,11 +637,21 @@ class Pipeline:
         return session
 
     def stop_recording(self, reason: str = "record stop") -> dict[str, Any]:
-        """Close the open recorder (its file finished); raises RuntimeError when not recording."""
+        """Close the open recorder (its file finished); raises RuntimeError when not recording.
+
+        One stop per recording: a second request while a stop is in progress (an operator's ``record stop``
+        racing the automatic stop after a disk-full error) does not stop again, wait again or change the
+        reason: it returns at once the stop in progress (``"stopping": true``, its ``stop_reason``). A
+        failed writer's error is the reason whoever asks for the stop.
+        """
         with self._lock:
             rec, sess = self.recorder, self.session
+            if self._stopping is not None:
+                return dict(self._stopping)
             if rec is None or sess is None:
                 raise RuntimeError("not recording")
+            reason = rec.error or reason
+            self._stopping = sess.to_dict(self.clock_ns()) | {"stopping": True, "stop_reason": reason}
             # the sync thread finishes the recording's epoch (pending frames decided and written) before
             # the file is closed, so the recording ends exactly as its replay does; no raw item can slip
             # in behind the request
@@ -641,20 +660,25 @@ class Pipeline:
                 self.raw_epoch = -1
                 self.epoch += 1  # items read from now on belong to no recording
                 queued = self._sync_thread.is_alive() and self.sync_in.put(req)
-        if queued:
-            if not req.done.wait(10.0):
-                log.error("the sync thread did not finish the recording's last frames within 10 s")
-        elif self._sync_thread.is_alive():
-            log.warning("sync queue full at record stop: the last frames of the recording stay unannotated")
-        with self._lock:
-            self.recorder = None
-            self.session = None
-            self.results_epoch = -1
-        sess.stopped_ns = self.clock_ns()
-        sess.stop_reason = reason
-        rec_summary = rec.close(reason)
-        summary = sess.to_dict() | {"writer": rec_summary}
-        self.last_session = summary
+        try:
+            if queued:
+                if not req.done.wait(10.0):
+                    log.error("the sync thread did not finish the recording's last frames within 10 s")
+            elif self._sync_thread.is_alive():
+                log.warning("sync queue full at record stop: the last frames of the recording stay unannotated")
+            with self._lock:
+                self.recorder = None
+                self.session = None
+                self.results_epoch = -1
+            reason = rec.error or reason  # the writer may have failed while the last frames were written
+            sess.stopped_ns = self.clock_ns()
+            sess.stop_reason = reason
+            rec_summary = rec.close(reason)
+            summary = sess.to_dict() | {"writer": rec_summary}
+            self.last_session = summary
+        finally:
+            with self._lock:
+                self._stopping = None
         log.info("recording stopped (%s): %s", reason, summary.get("file"))
         return summary
 
@@ -679,9 +703,9 @@ class Pipeline:
     def check_recorder(self) -> str | None:
         """If the open recorder failed (disk full, I/O error), stop it cleanly; returns the reason."""
         rec = self.recorder
-        if rec is not None and rec.error:
+        if rec is not None and rec.error and self._stopping is None:
             reason = rec.error
-            self.event("error", f"recording stopped: {reason}")
+            self.event("error", f"recorder failed: {reason}; stopping the recording")
             try:
                 self.stop_recording(reason)
             except RuntimeError:

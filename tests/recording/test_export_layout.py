@@ -186,3 +186,4 @@ def test_rerun_skips_an_untouched_file_without_hashing_it(tmp_path: Path) -> Non
     os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert export_file(src, tmp_path / "ds").skipped_existing
     assert json.loads((r.folder / ".complete").read_text())["source"]["mtime_ns"] == st.st_mtime_ns
+

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import pwd
 import socket
 import stat
 from pathlib import Path
@@ -246,3 +247,17 @@ def test_concurrent_clients_each_get_their_own_answers(server: ControlServer) ->
     for t in threads:
         t.join()
     assert errors == []
+
+
+def test_every_command_but_the_status_is_logged_with_its_sender(server: ControlServer,
+                                                                 caplog: pytest.LogCaptureFixture) -> None:
+    """SO_PEERCRED of the connection names who sent it (issue 13: two users on one machine)."""
+    import logging
+
+    caplog.set_level(logging.INFO, logger="bighand_capture.service.control")
+    with ControlClient(server.path) as c:
+        c.call("echo", x=1)
+        c.send_raw(b'{"cmd":"status"}')  # (this handler does not know it: answered with an error, not logged)
+    sent = [r.getMessage() for r in caplog.records if r.getMessage().startswith("control: ")]
+    assert sent == [f"control: echo from pid {os.getpid()}, user {pwd.getpwuid(os.getuid()).pw_name} "
+                    f"(uid {os.getuid()})"]
