@@ -41,7 +41,9 @@ def test_the_bundled_session_starts_locked_and_loops_without_a_loss(make_config)
         assert built.world is not None
         st = built.service.status()
         assert st["timing"]["ready"], st["timing"]  # from the session's clock pre-roll, before any frame
-        wait_for(lambda: built.world.loops_done >= 2, what="two loops of the session")
+        # two loops played and their frames decided (the sync thread may trail the playback on a loaded machine)
+        wait_for(lambda: built.world.loops_done >= 2 and built.service.status()["sync"]["decided"] > 400,
+                 what="two loops of the session, decided")
         st = built.service.status()
         assert st["timing"]["ready"] and st["timing"]["frames_timing_unlocked"] == 0
         devices = {d["name"]: d for d in st["devices"]}
