@@ -29,13 +29,10 @@ from dataclasses import dataclass, field
 from itertools import chain, repeat
 from operator import attrgetter, is_
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-from foxglove_schemas_protobuf.Log_pb2 import Log
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap._chunk_builder import ChunkBuilder
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
@@ -43,6 +40,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
+from bighand_capture.recording import messages as M
 from bighand_capture.recording import proto
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
@@ -50,9 +48,9 @@ from bighand_capture.recording.codecs import (
     CODECS,
     DEFAULT_CODEC,
     DepthEncoder,
-    preview_mm,
 )
 from bighand_capture.recording.codecs import warm_up as warm_up_codecs
+from bighand_capture.recording.messages import Transform  # noqa: F401 - part of the writer's API
 from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame
 from drivers.trakstar.types import TrackerRecord
@@ -189,16 +187,6 @@ class SessionInfo:
         out.update({f"device.{k}": str(v) for k, v in self.devices.items()})
         out.update({f"config.{k}": str(v) for k, v in self.config.items()})
         return out
-
-
-@dataclass(slots=True)
-class Transform:
-    """One rigid transform for /tf: child frame expressed in the parent frame."""
-
-    parent_frame_id: str
-    child_frame_id: str
-    translation_mm: tuple[float, float, float]
-    rotation_wxyz: tuple[float, float, float, float]
 
 
 @dataclass(slots=True)
@@ -543,23 +531,7 @@ class RecordingWriter:
         frame_id: str = S.CAMERA_FRAME_ID,
     ) -> bool:
         """Camera intrinsics (K row-major 3x3, distortion D); latched: repeated at the start of each file."""
-        k = [float(v) for v in k]
-        if len(k) != 9:
-            raise ValueError(
-                f"put_calibration: K must have 9 values (row-major 3x3), got {len(k)}"
-            )
-        msg = CameraCalibration(
-            frame_id=frame_id,
-            width=width,
-            height=height,
-            distortion_model=distortion_model,
-        )
-        msg.K.extend(k)
-        msg.D.extend(float(v) for v in d)
-        msg.R.extend([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
-        msg.P.extend(
-            [k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0]
-        )
+        msg = M.calibration(width, height, k, d, distortion_model, frame_id)
         return self._put("calibration", (int(capture_ns), msg))
 
     def put_transforms(
@@ -1026,55 +998,13 @@ class RecordingWriter:
         )
         self._add(S.TOPIC_DEPTH_META, t, meta.SerializeToString())
         if codec == "raw":
-            img = RawImage(
-                frame_id=S.CAMERA_FRAME_ID,
-                width=frame.width,
-                height=frame.height,
-                encoding="16UC1",
-                step=2 * frame.width,
-            )
-            img.timestamp.CopyFrom(S.timestamp(t))
-            data = S.with_bytes_field(
-                img.SerializeToString(),
-                S.RAW_IMAGE_DATA_FIELD,
-                self._encoder.encode_view(depth),
-            )
-            self._add(S.TOPIC_DEPTH, t, data)
+            self._add(S.TOPIC_DEPTH, t, M.raw_depth(self._encoder, frame, t))
         else:
-            msg = proto.CompressedDepth(
-                capture_ns=capture_ns,
-                sequence=frame.sequence,
-                frame_id=S.CAMERA_FRAME_ID,
-                width=frame.width,
-                height=frame.height,
-                depth_scale_m=frame.depth_scale_m,
-                codec=codec,
-            )
-            # the header goes in front of the payload in the encoder's buffer: the payload is copied
-            # once, by mcap into the chunk (the view is not kept: not latched)
-            data = self._encoder.encode_field(
-                depth, msg.SerializeToString(), S.COMPRESSED_DEPTH_DATA_FIELD
-            )
-            self._add(S.TOPIC_DEPTH_COMPRESSED, t, data)
+            # the payload is copied once, by mcap into the chunk (the view is not kept: not latched)
+            self._add(S.TOPIC_DEPTH_COMPRESSED, t, M.compressed_depth(self._encoder, frame, capture_ns))
             n = self.config.preview_every_n
             if n and self._depth_count % n == 0:
-                mm = preview_mm(
-                    depth, self.config.preview_downsample, frame.depth_scale_m * 1000.0
-                )
-                img = RawImage(
-                    frame_id=S.CAMERA_FRAME_ID,
-                    width=mm.shape[1],
-                    height=mm.shape[0],
-                    encoding="16UC1",
-                    step=2 * mm.shape[1],
-                )
-                img.timestamp.CopyFrom(S.timestamp(t))
-                data = S.with_bytes_field(
-                    img.SerializeToString(),
-                    S.RAW_IMAGE_DATA_FIELD,
-                    memoryview(mm).cast("B"),
-                )
-                self._add(S.TOPIC_DEPTH_PREVIEW, t, data)
+                self._add(S.TOPIC_DEPTH_PREVIEW, t, M.depth_preview(frame, t, self.config.preview_downsample))
         self._depth_count += 1
         self.stats.depth_frames += 1
         self.stats.depth_raw_bytes += depth.nbytes
@@ -1115,19 +1045,7 @@ class RecordingWriter:
         self, capture_ns: int, transforms: tuple[Transform, ...], latched: bool
     ) -> None:
         t = self._epoch(capture_ns)
-        msg = FrameTransforms()
-        for tr in transforms:
-            ft = msg.transforms.add(
-                parent_frame_id=tr.parent_frame_id, child_frame_id=tr.child_frame_id
-            )
-            ft.timestamp.CopyFrom(S.timestamp(t))
-            ft.translation.x, ft.translation.y, ft.translation.z = (
-                v / 1000.0 for v in tr.translation_mm
-            )
-            ft.rotation.w, ft.rotation.x, ft.rotation.y, ft.rotation.z = (
-                tr.rotation_wxyz
-            )
-        self._add(S.TOPIC_TF, t, msg.SerializeToString(), latch=latched)
+        self._add(S.TOPIC_TF, t, M.transforms(t, transforms), latch=latched)
 
     def _on_annotation(self, ann: FrameAnnotation) -> None:
         t = self._epoch(ann.frame_capture_ns)
@@ -1141,40 +1059,17 @@ class RecordingWriter:
         self._add(S.TOPIC_CLOCK_PREROLL, self._epoch(capture_ns), msg.SerializeToString())
 
     def _on_status(self, capture_ns: int, state: str, values: dict[str, Any]) -> None:
-        msg = proto.Status(
-            capture_ns=capture_ns, state=state, values_json=S.dumps_json(values)
-        )
-        self._add(S.TOPIC_STATUS, self._epoch(capture_ns), msg.SerializeToString())
-
-    _LOG_LEVELS: ClassVar[dict[str, int]] = {
-        "DEBUG": 1,
-        "INFO": 2,
-        "WARNING": 3,
-        "WARN": 3,
-        "ERROR": 4,
-        "FATAL": 5,
-        "CRITICAL": 5,
-    }
+        self._add(S.TOPIC_STATUS, self._epoch(capture_ns), M.status(capture_ns, state, values))
 
     def _write_log(self, capture_ns: int, level: str, name: str, message: str) -> None:
         t = self._epoch(capture_ns)
-        msg = Log(
-            level=self._LOG_LEVELS.get(level.upper(), 0), name=name, message=message
-        )
-        msg.timestamp.CopyFrom(S.timestamp(t))
-        self._add(S.TOPIC_LOG, t, msg.SerializeToString())
+        self._add(S.TOPIC_LOG, t, M.log(t, level, name, message))
 
     def _on_log(self, capture_ns: int, level: str, name: str, message: str) -> None:
         self._write_log(capture_ns, level, name, message)
 
     def _write_marker(self, capture_ns: int, kind: str, text: str) -> None:
-        msg = proto.SessionMarker(
-            capture_ns=capture_ns,
-            kind=kind,
-            text=text,
-            file_index=max(self._file_index, 0),
-        )
-        self._add(S.TOPIC_MARKERS, self._epoch(capture_ns), msg.SerializeToString())
+        self._add(S.TOPIC_MARKERS, self._epoch(capture_ns), M.marker(capture_ns, kind, text, max(self._file_index, 0)))
 
     def _on_marker(self, capture_ns: int, kind: str, text: str) -> None:
         self._write_marker(capture_ns, kind, text)

@@ -30,6 +30,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bighand_capture.live.settings import LiveConfig, parse_live
+
 DEFAULT_SOCKET_PATH = Path("/run/bighand-capture/control.sock")
 DEFAULT_CONFIG_PATH = Path("/etc/bighand-capture/bighand-capture.toml")
 SENSOR_NAMES = ("S1", "S2", "S3", "S4", "S5", "S6")  # thumb, index, middle, ring, little nail; S6 palm
@@ -211,6 +213,7 @@ class Config:
     recording: RecordingConfig
     control: ControlConfig
     queues: QueueConfig
+    live: LiveConfig = field(default_factory=LiveConfig)  # [live]: the Foxglove live view (bighand_capture.live)
     raw: dict[str, Any] = field(default_factory=dict, repr=False)  # the parsed TOML, for the session metadata
 
     def to_dict(self) -> dict[str, Any]:
@@ -476,10 +479,13 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         writer_messages=int(qs.number("writer_messages", 4096, minimum=16, maximum=10_000_000, integer=True)),
     )
     qs.finish()
+    lv = root.table("live")
+    live = parse_live(lv)
+    lv.finish()
     root.finish()
 
     return Config(source=source, service=service, devices=devices, tracker=tracker, camera=camera, sync=sync,
-                  hand=hand, recording=recording, control=control, queues=queues, raw=data)
+                  hand=hand, recording=recording, control=control, queues=queues, live=live, raw=data)
 
 
 def load_config(path: str | os.PathLike[str]) -> Config:

@@ -287,6 +287,9 @@ class Service:
         rec = self.pipeline.recorder
         if rec is not None:
             rec.put_status(st)
+        to_live = getattr(self.pipeline, "to_live", None)  # absent on the tests' stand-in pipelines
+        if to_live is not None:
+            to_live("put_status", st)
         keys = {a["key"] for a in st["alerts"]}
         for a in st["alerts"]:
             if log_alerts and a["key"] not in self._last_alert_keys:

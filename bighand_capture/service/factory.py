@@ -148,6 +148,10 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                         clock_ns=clock_ns, status_interval_s=config.service.status_interval_s,
                         n_units=len(config.tracker.units),
                         initial_preroll=world.clock_preroll if world is not None and session_preroll else None)
+    if config.live.enabled:
+        from bighand_capture.live.server import LiveServer  # foxglove-sdk: the optional ``live`` extra
+
+        pipeline.live = LiveServer(config.live, lambda: processor.calibration, clock_ns=clock_ns)
     service = Service(config, pipeline, control=control, warm_up=warm_up_codecs)
     service.model_files = model_files  # the same dict: record_start updates it when a reloaded model applies
     return Built(service, pipeline, processor, world)

@@ -353,6 +353,7 @@ class Pipeline:
         self.started_ns = clock_ns()
         self.sync_idle = threading.Event()
         self.on_results: Callable[[list[Any]], None] | None = None  # observers (demo summary, tests)
+        self.live: Any = None  # the live view (live.server.LiveServer): started, fed and stopped with the pipeline
         self.sync_error: str | None = None
         # monotonic ns of the sync loop's latest turn (Service.not_alive stops the watchdog when it stalls)
         self.sync_beat_ns: int = time.monotonic_ns()
@@ -367,6 +368,7 @@ class Pipeline:
         rec = self.recorder
         if rec is not None:
             rec.put_log(self.clock_ns(), level, text)
+        self.to_live("put_log", self.clock_ns(), level, text)
         if self._event_cb is not None:
             self._event_cb(level, text)
 
@@ -392,6 +394,8 @@ class Pipeline:
                     rec.put_tracker_raw(item)
                 else:
                     rec.put_depth(item)
+            if not isinstance(item, TrackerChunk):
+                self.to_live("put_depth", item)
             ok = self.sync_in.put((e, item))
         if not ok:
             thread.stats.overflow += 1
@@ -500,8 +504,15 @@ class Pipeline:
         rec = self.recorder
         if rec is not None and self._sync_epoch == self.results_epoch:  # not results of pre-recording items
             rec.put_results(results)
+        self.to_live("put_results", results)
         if self.on_results is not None:
             self.on_results(results)
+
+    def to_live(self, hook: str, *args: Any) -> None:
+        """Hand an item to the live view if it runs (its ``put_*`` never block: bounded, counted)."""
+        live = self.live
+        if live is not None:
+            getattr(live, hook)(*args)
 
     # -- lifecycle --------------------------------------------------------------------------------------
 
@@ -513,6 +524,8 @@ class Pipeline:
                 self.processor.warm_clocks(pre)  # before the sync thread runs: nothing else touches it yet
                 log.info("clock models started from the session's %.0f s clock pre-roll", pre.span_ns / 1e9)
         self._sync_thread.start()
+        if self.live is not None:
+            self.live.start()
         for d in self.devices:
             d.start()
 
@@ -560,6 +573,8 @@ class Pipeline:
         summary = None
         if self.recorder is not None:
             summary = self.stop_recording("service stopped")
+        if self.live is not None:
+            self.live.stop()
         return summary
 
     # -- recording control --------------------------------------------------------------------------------
@@ -577,6 +592,7 @@ class Pipeline:
                 self.session = session
                 self.epoch += 1  # items read from now on are this recording's
         self.event("info", f"recording started: {session.subject}/{session.session} ({session.mode})")
+        self.to_live("put_marker", self.clock_ns(), f"{session.subject}/{session.session} ({session.mode})", "start")
         return session
 
     def stop_recording(self, reason: str = "record stop") -> dict[str, Any]:
@@ -605,6 +621,7 @@ class Pipeline:
         sess.stopped_ns = self.clock_ns()
         sess.stop_reason = reason
         rec_summary = rec.close(reason)
+        self.to_live("put_marker", sess.stopped_ns, reason, "stop")
         summary = sess.to_dict() | {"writer": rec_summary}
         self.last_session = summary
         log.info("recording stopped (%s): %s", reason, summary.get("file"))
@@ -618,6 +635,7 @@ class Pipeline:
                 raise RuntimeError("not recording: a mark belongs to a session (record start first)")
             now = self.clock_ns()
             rec.put_marker(now, text)
+            self.to_live("put_marker", now, text)
             sess.marks += 1
         return now
 
@@ -669,6 +687,8 @@ class Pipeline:
             status["recording"] = {"active": True} | sess.to_dict(now) | r
         else:
             status["recording"] = {"active": False, "last_session": self.last_session}
+        if self.live is not None:
+            status["live"] = self.live.status()
         lat = self.latency_ns_window
         if lat:
             import numpy as np

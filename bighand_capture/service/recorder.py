@@ -42,6 +42,24 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
+def intrinsics_k(calibration: Calibration) -> list[float]:
+    """The depth camera's K (row-major 3x3, pixels) of ``calibration``: /camera/calibration's K."""
+    intr = calibration.intrinsics
+    return [intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0]
+
+
+def tracker_transform(calibration: Calibration) -> Transform:
+    """camera_depth <- tracker of ``calibration`` for /tf (the tracker's axes in the camera frame, mm)."""
+    q = Rotation.from_matrix(calibration.rotation).as_quat()  # x, y, z, w
+    return Transform("camera_depth", "tracker", tuple(float(v) for v in calibration.translation_mm),
+                     (float(q[3]), float(q[0]), float(q[1]), float(q[2])))
+
+
+def status_state(status: dict[str, Any]) -> str:
+    """The /status message's state of a service status snapshot: ``recording`` or ``running``."""
+    return "recording" if status.get("recording", {}).get("active") else "running"
+
+
 class SessionRecorder:
     """The writer of one session plus the bookkeeping the status needs."""
 
@@ -72,12 +90,8 @@ class SessionRecorder:
         now = clock_ns()
         session.files = [first]
         intr = calibration.intrinsics
-        self.writer.put_calibration(now, intr.width, intr.height,
-                                    [intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0],
-                                    list(intr.distortion))
-        q = Rotation.from_matrix(calibration.rotation).as_quat()  # x, y, z, w: tracker axes in camera frame
-        self.writer.put_transforms(now, [Transform("camera_depth", "tracker", tuple(float(v) for v in calibration.translation_mm),
-                                                   (float(q[3]), float(q[0]), float(q[1]), float(q[2])))], latched=True)
+        self.writer.put_calibration(now, intr.width, intr.height, intrinsics_k(calibration), list(intr.distortion))
+        self.writer.put_transforms(now, [tracker_transform(calibration)], latched=True)
         self.writer.put_marker(now, "start", f"{session.subject}/{session.session} ({session.mode})")
         self._t0_wall = time.monotonic()
         self._bytes_at: list[tuple[float, int]] = []
@@ -131,9 +145,7 @@ class SessionRecorder:
         return self._count(self.writer.put_clock_preroll(capture_ns, preroll))
 
     def put_status(self, status: dict[str, Any]) -> bool:
-        rec = status.get("recording", {})
-        return self._count(self.writer.put_status(self.clock_ns(), "recording" if rec.get("active") else "running",
-                                                  status))
+        return self._count(self.writer.put_status(self.clock_ns(), status_state(status), status))
 
     def put_marker(self, capture_ns: int, text: str) -> bool:
         return self._count(self.writer.put_marker(capture_ns, "mark", text))
