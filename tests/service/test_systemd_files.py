@@ -33,7 +33,8 @@ def test_unit_has_the_watchdog_and_device_settings() -> None:
     lines = {ln.strip() for ln in (ROOT / "systemd" / "bighand-capture.service").read_text().splitlines()}
     for want in ("Type=notify", "NotifyAccess=main", "DevicePolicy=closed", "DeviceAllow=char-usb_device rw",
                  "DeviceAllow=char-ttyUSB rw", "DeviceAllow=char-ttyACM rw", "DeviceAllow=char-video4linux rw",
-                 "RuntimeDirectory=bighand-capture", "RestrictAddressFamilies=AF_UNIX AF_NETLINK"):
+                 "RuntimeDirectory=bighand-capture",
+                 "RestrictAddressFamilies=AF_UNIX AF_NETLINK AF_INET AF_INET6"):
         assert want in lines, want
     assert any(ln.startswith("WatchdogSec=") for ln in lines)
 
