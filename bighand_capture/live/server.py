@@ -26,7 +26,7 @@ from collections.abc import Callable
 from typing import Any
 
 from bighand_capture.calibration.file import Calibration
-from bighand_capture.live.settings import LiveConfig
+from bighand_capture.live.settings import LiveConfig, LiveUnavailable
 from bighand_capture.recording import messages as M
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.codecs import DEFAULT_CODEC, DepthEncoder
@@ -45,10 +45,6 @@ TOPICS = (
 LATCHED = (S.TOPIC_CALIBRATION, S.TOPIC_DEPTH_PREVIEW_CALIBRATION, S.TOPIC_TF)
 DEPTH_TOPICS = (S.TOPIC_DEPTH_PREVIEW, S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH)
 RESULT_TOPICS = (S.TOPIC_ANNOTATION, S.TOPIC_SKELETON)
-
-
-class LiveUnavailable(RuntimeError):
-    """The live view is configured but cannot run (the ``live`` extra is not installed, the port is taken)."""
 
 
 def _foxglove() -> Any:

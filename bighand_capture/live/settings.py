@@ -10,6 +10,11 @@ DEFAULT_HOST = "127.0.0.1"  # the Foxglove app's default connection is ws://loca
 DEFAULT_PORT = 8765
 
 
+class LiveUnavailable(OSError):
+    """The live view is configured but cannot run (the ``live`` extra is not installed, the port is taken):
+    the service does not start (an OSError, like a control socket that cannot be made)."""
+
+
 @dataclass(frozen=True)
 class LiveConfig:
     """Where the live server listens and how much it sends.

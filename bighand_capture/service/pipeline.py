@@ -517,6 +517,8 @@ class Pipeline:
     # -- lifecycle --------------------------------------------------------------------------------------
 
     def start(self) -> None:
+        if self.live is not None:
+            self.live.start()  # first: an address in use stops the start before any thread runs
         self.started_ns = self.clock_ns()
         if self.initial_preroll is not None:
             pre = self.initial_preroll()
@@ -524,8 +526,6 @@ class Pipeline:
                 self.processor.warm_clocks(pre)  # before the sync thread runs: nothing else touches it yet
                 log.info("clock models started from the session's %.0f s clock pre-roll", pre.span_ns / 1e9)
         self._sync_thread.start()
-        if self.live is not None:
-            self.live.start()
         for d in self.devices:
             d.start()
 

@@ -23,7 +23,7 @@ pytest.importorskip("websockets", reason="websockets (dev extra) is not installe
 
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 
-from bighand_capture.live.server import TOPICS  # noqa: E402
+from bighand_capture.live.server import TOPICS, LiveUnavailable  # noqa: E402
 from bighand_capture.recording import schemas as S  # noqa: E402
 from bighand_capture.recording.codecs import decode_depth  # noqa: E402
 from bighand_capture.recording.reader import RecordingReader  # noqa: E402
@@ -190,3 +190,14 @@ def test_live_is_off_unless_enabled(tmp_path: Path) -> None:
         assert r.built.pipeline.live is None and "live" not in r.built.pipeline.status()
     finally:
         r.stop()
+
+
+def test_an_address_in_use_stops_the_start_with_its_name(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        before = {t.name for t in threading.enumerate()}
+        with pytest.raises(LiveUnavailable, match=f"127.0.0.1:{port}"):
+            Running(tmp_path, extra=LIVE.replace("port = 0", f"port = {port}"))
+        assert not {"sync", "live"} & ({t.name for t in threading.enumerate()} - before)
