@@ -74,7 +74,7 @@ class LiveServer:
         self.errors = 0  # publisher failures (logged with their traceback; the live thread goes on)
         self._encoders = {S.TOPIC_DEPTH_COMPRESSED: DepthEncoder(DEFAULT_CODEC), S.TOPIC_DEPTH: DepthEncoder("raw")}
         self._preview_period_ns = int(1e9 / config.preview_hz)
-        self._last_preview_ns: int | None = None
+        self._next_preview_ns: int | None = None  # capture time (ns) from which the next preview is due
         self._subs: dict[str, set[int]] = {t: set() for t in TOPICS}  # topic -> subscribed client ids
         self._subs_lock = threading.Lock()
         self._resend: set[str] = set()  # latched topics a client just subscribed to
@@ -219,9 +219,11 @@ class LiveServer:
                                                                    frame, capture_ns), t)
         if ch[S.TOPIC_DEPTH].has_sinks():
             self._log(S.TOPIC_DEPTH, M.raw_depth(self._encoders[S.TOPIC_DEPTH], frame, t), t)
-        last = self._last_preview_ns
-        if ch[S.TOPIC_DEPTH_PREVIEW].has_sinks() and (last is None or capture_ns - last >= self._preview_period_ns):
-            self._last_preview_ns = capture_ns
+        due = self._next_preview_ns
+        if ch[S.TOPIC_DEPTH_PREVIEW].has_sinks() and (due is None or capture_ns >= due):
+            # the schedule advances by whole periods (not from this frame): preview_hz on average, not fewer
+            period = self._preview_period_ns
+            self._next_preview_ns = capture_ns + period if due is None else max(due + period, capture_ns - period)
             self._log(S.TOPIC_DEPTH_PREVIEW, M.depth_preview(frame, t, self.config.preview_downsample), t)
 
     def _on_results(self, frames: list[FrameResult]) -> None:
