@@ -36,6 +36,7 @@ CONFIGS = {
     "rvl+lz4": ("rvl", "lz4"),
     "rvl+zstd": ("rvl", "zstd"),
     "delta-zstd+none": ("delta-zstd", "none"),
+    "raw+none": ("raw", "none"),
     "raw+lz4": ("raw", "lz4"),
     "raw+zstd": ("raw", "zstd"),
 }

@@ -37,6 +37,7 @@ DEFAULT_CONFIG_PATH = Path("/etc/bighand-capture/bighand-capture.toml")
 SENSOR_NAMES = ("S1", "S2", "S3", "S4", "S5", "S6")  # thumb, index, middle, ring, little nail; S6 palm
 SYNC_MODES = ("nearest", "interpolate")
 COMPRESSIONS = ("zstd", "lz4", "none")
+DEPTH_CODECS = ("rvl", "delta-zstd", "raw")  # recording.codecs.CODECS (not imported: numba at config load)
 DEVICE_MODES = ("real", "mock")
 CAMERA_BACKENDS = ("v4l2", "realsense")
 TRANSPORTS = ("usb", "serial")
@@ -155,6 +156,7 @@ class RecordingConfig:
     rotate_size_mb: float = 4096.0
     min_free_disk_mb: float = 1024.0
     fsync_interval_s: float = 0.0  # 0 = never fsync explicitly
+    depth_codec: str = "rvl"  # rvl | delta-zstd | raw (full-rate foxglove.RawImage on /camera/depth; docs/FORMAT.md)
 
 
 @dataclass(frozen=True)
@@ -448,6 +450,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         rotate_size_mb=rc.number("rotate_size_mb", 4096.0, minimum=1.0),
         min_free_disk_mb=rc.number("min_free_disk_mb", 1024.0, minimum=0.0),
         fsync_interval_s=rc.number("fsync_interval_s", 0.0, minimum=0.0),
+        depth_codec=rc.string("depth_codec", "rvl", choices=DEPTH_CODECS),
     )
     rc.finish()
 

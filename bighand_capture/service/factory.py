@@ -136,7 +136,7 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
     def recorder_factory(session: SessionInfo) -> SessionRecorder:
         attachments = [(name, "application/toml", data) for name, data in model_files.items()]
         return SessionRecorder(
-            session, compression=rc.compression, rotate_duration_s=rc.rotate_duration_s,
+            session, compression=rc.compression, depth_codec=rc.depth_codec, rotate_duration_s=rc.rotate_duration_s,
             rotate_size_mb=rc.rotate_size_mb, min_free_disk_mb=rc.min_free_disk_mb,
             fsync_interval_s=rc.fsync_interval_s, queue_capacity=config.queues.writer_messages,
             calibration=processor.calibration, attachments=attachments, devices=devices_info(), config=config.to_dict(),

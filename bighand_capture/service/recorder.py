@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from bighand_capture import __version__
 from bighand_capture.calibration.file import Calibration
+from bighand_capture.recording.codecs import DEFAULT_CODEC
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo as WriterSession, Transform, WriterConfig
 from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.processing import FrameResult, SampleBatch
@@ -68,7 +69,7 @@ class SessionRecorder:
                  queue_capacity: int, calibration: Calibration, attachments: list[tuple[str, str, bytes]],
                  devices: dict[str, str], config: dict[str, Any], clock_ns: Callable[[], int] = time.monotonic_ns,
                  realtime_offset_ns: int | None = None, disk_free_bytes: Callable[[Path], int] | None = None,
-                 open_file: Callable[[Path], Any] | None = None) -> None:
+                 open_file: Callable[[Path], Any] | None = None, depth_codec: str = DEFAULT_CODEC) -> None:
         self.session = session
         self.clock_ns = clock_ns
         session.directory.mkdir(parents=True, exist_ok=True)
@@ -76,7 +77,7 @@ class SessionRecorder:
         self.first_path = first
         self._disk_free = disk_free_bytes or (lambda d: shutil.disk_usage(d).free)
         wcfg = WriterConfig(
-            path=first, chunk_compression=compression, rotate_duration_s=rotate_duration_s,
+            path=first, chunk_compression=compression, depth_codec=depth_codec, rotate_duration_s=rotate_duration_s,
             rotate_size_bytes=int(rotate_size_mb * 1e6) if rotate_size_mb else None,
             fsync_interval_s=fsync_interval_s or None, min_free_bytes=int(min_free_disk_mb * 1e6),
             queue_max_items=queue_capacity,
