@@ -30,11 +30,14 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from bighand_capture.live.settings import LiveConfig, parse_live
+
 DEFAULT_SOCKET_PATH = Path("/run/bighand-capture/control.sock")
 DEFAULT_CONFIG_PATH = Path("/etc/bighand-capture/bighand-capture.toml")
 SENSOR_NAMES = ("S1", "S2", "S3", "S4", "S5", "S6")  # thumb, index, middle, ring, little nail; S6 palm
 SYNC_MODES = ("nearest", "interpolate")
 COMPRESSIONS = ("zstd", "lz4", "none")
+DEPTH_CODECS = ("rvl", "delta-zstd", "raw")  # recording.codecs.CODECS (not imported: numba at config load)
 DEVICE_MODES = ("real", "mock")
 CAMERA_BACKENDS = ("v4l2", "realsense")
 TRANSPORTS = ("usb", "serial")
@@ -155,6 +158,7 @@ class RecordingConfig:
     rotate_size_mb: float = 4096.0
     min_free_disk_mb: float = 1024.0
     fsync_interval_s: float = 0.0  # 0 = never fsync explicitly
+    depth_codec: str = "rvl"  # rvl | delta-zstd | raw (full-rate foxglove.RawImage on /camera/depth; docs/FORMAT.md)
 
 
 @dataclass(frozen=True)
@@ -213,6 +217,7 @@ class Config:
     recording: RecordingConfig
     control: ControlConfig
     queues: QueueConfig
+    live: LiveConfig = field(default_factory=LiveConfig)  # [live]: the Foxglove live view (bighand_capture.live)
     raw: dict[str, Any] = field(default_factory=dict, repr=False)  # the parsed TOML, for the session metadata
 
     def to_dict(self) -> dict[str, Any]:
@@ -450,6 +455,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         rotate_size_mb=rc.number("rotate_size_mb", 4096.0, minimum=1.0),
         min_free_disk_mb=rc.number("min_free_disk_mb", 1024.0, minimum=0.0),
         fsync_interval_s=rc.number("fsync_interval_s", 0.0, minimum=0.0),
+        depth_codec=rc.string("depth_codec", "rvl", choices=DEPTH_CODECS),
     )
     rc.finish()
 
@@ -481,10 +487,13 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         writer_messages=int(qs.number("writer_messages", 4096, minimum=16, maximum=10_000_000, integer=True)),
     )
     qs.finish()
+    lv = root.table("live")
+    live = parse_live(lv)
+    lv.finish()
     root.finish()
 
     return Config(source=source, service=service, devices=devices, tracker=tracker, camera=camera, sync=sync,
-                  hand=hand, recording=recording, control=control, queues=queues, raw=data)
+                  hand=hand, recording=recording, control=control, queues=queues, live=live, raw=data)
 
 
 def load_config(path: str | os.PathLike[str]) -> Config:

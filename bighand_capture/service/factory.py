@@ -141,7 +141,7 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
     def recorder_factory(session: SessionInfo) -> SessionRecorder:
         attachments = [(name, "application/toml", data) for name, data in model_files.items()]
         return SessionRecorder(
-            session, compression=rc.compression, rotate_duration_s=rc.rotate_duration_s,
+            session, compression=rc.compression, depth_codec=rc.depth_codec, rotate_duration_s=rc.rotate_duration_s,
             rotate_size_mb=rc.rotate_size_mb, min_free_disk_mb=rc.min_free_disk_mb,
             fsync_interval_s=rc.fsync_interval_s, queue_capacity=config.queues.writer_messages,
             calibration=processor.calibration, attachments=attachments, devices=devices_info(), config=config.to_dict(),
@@ -153,6 +153,10 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                         clock_ns=clock_ns, status_interval_s=config.service.status_interval_s,
                         n_units=len(config.tracker.units), merge_stall_ns=merge_stall_ns,
                         initial_preroll=world.clock_preroll if world is not None and session_preroll else None)
+    if config.live.enabled:
+        from bighand_capture.live.server import LiveServer  # foxglove-sdk: the optional ``live`` extra
+
+        pipeline.live = LiveServer(config.live, lambda: processor.calibration, clock_ns=clock_ns)
     service = Service(config, pipeline, control=control, warm_up=warm_up_codecs)
     service.model_files = model_files  # the same dict: record_start updates it when a reloaded model applies
     return Built(service, pipeline, processor, world)

@@ -402,6 +402,7 @@ class Pipeline:
         self.started_ns = clock_ns()
         self.sync_idle = threading.Event()
         self.on_results: Callable[[list[Any]], None] | None = None  # observers (demo summary, tests)
+        self.live: Any = None  # the live view (live.server.LiveServer): started, fed and stopped with the pipeline
         self.sync_error: str | None = None
         # monotonic ns of the sync loop's latest turn (Service.not_alive stops the watchdog when it stalls)
         self.sync_beat_ns: int = time.monotonic_ns()
@@ -420,6 +421,7 @@ class Pipeline:
         rec = self.recorder
         if rec is not None:
             rec.put_log(self.clock_ns(), level, text)
+        self.to_live("put_log", self.clock_ns(), level, text)
         if self._event_cb is not None:
             self._event_cb(level, text)
 
@@ -445,6 +447,8 @@ class Pipeline:
                     rec.put_tracker_raw(item)
                 else:
                     rec.put_depth(item)
+            if not isinstance(item, TrackerChunk):
+                self.to_live("put_depth", item)
             ok = self.sync_in.put((e, item))
         if not ok:
             thread.stats.overflow += 1
@@ -553,12 +557,21 @@ class Pipeline:
         rec = self.recorder
         if rec is not None and self._sync_epoch == self.results_epoch:  # not results of pre-recording items
             rec.put_results(results)
+        self.to_live("put_results", results)
         if self.on_results is not None:
             self.on_results(results)
+
+    def to_live(self, hook: str, *args: Any) -> None:
+        """Hand an item to the live view if it runs (its ``put_*`` never block: bounded, counted)."""
+        live = self.live
+        if live is not None:
+            getattr(live, hook)(*args)
 
     # -- lifecycle --------------------------------------------------------------------------------------
 
     def start(self) -> None:
+        if self.live is not None:
+            self.live.start()  # first: an address in use stops the start before any thread runs
         self.started_ns = self.clock_ns()
         if self.initial_preroll is not None:
             pre = self.initial_preroll()
@@ -617,6 +630,8 @@ class Pipeline:
             summary = self.stop_recording("service stopped")
         for name in LOGGED_TO_RECORDING:
             logging.getLogger(name).removeHandler(self._log_handler)
+        if self.live is not None:
+            self.live.stop()
         return summary
 
     # -- recording control --------------------------------------------------------------------------------
@@ -634,6 +649,7 @@ class Pipeline:
                 self.session = session
                 self.epoch += 1  # items read from now on are this recording's
         self.event("info", f"recording started: {session.subject}/{session.session} ({session.mode})")
+        self.to_live("put_marker", self.clock_ns(), f"{session.subject}/{session.session} ({session.mode})", "start")
         return session
 
     def stop_recording(self, reason: str = "record stop") -> dict[str, Any]:
@@ -674,6 +690,7 @@ class Pipeline:
             sess.stopped_ns = self.clock_ns()
             sess.stop_reason = reason
             rec_summary = rec.close(reason)
+            self.to_live("put_marker", sess.stopped_ns, reason, "stop")
             summary = sess.to_dict() | {"writer": rec_summary}
             self.last_session = summary
         finally:
@@ -695,6 +712,7 @@ class Pipeline:
             now = self.clock_ns()
             t = now if at_monotonic_ns is None else now - (time.monotonic_ns() - at_monotonic_ns)
             rec.put_marker(t, text)
+            self.to_live("put_marker", t, text)
             sess.marks += 1
             self.last_mark = {"text": text, "into_recording_s": (t - sess.started_ns) / 1e9,
                               "session": f"{sess.subject}/{sess.session}"}
@@ -753,6 +771,8 @@ class Pipeline:
         status["model"] = {"hand_subject": getattr(shape, "subject", None), "hand_source": getattr(shape, "source", None),
                            "calibration_rms_px": getattr(calib, "rms_px", None)}
         status["last_mark"] = self.last_mark
+        if self.live is not None:
+            status["live"] = self.live.status()
         lat = self.latency_ns_window
         if lat:
             import numpy as np

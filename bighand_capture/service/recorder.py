@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from bighand_capture import __version__
 from bighand_capture.calibration.file import Calibration
+from bighand_capture.recording.codecs import DEFAULT_CODEC
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo as WriterSession, Transform, WriterConfig
 from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.processing import FrameResult, SampleBatch
@@ -42,6 +43,24 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
+def intrinsics_k(calibration: Calibration) -> list[float]:
+    """The depth camera's K (row-major 3x3, pixels) of ``calibration``: /camera/calibration's K."""
+    intr = calibration.intrinsics
+    return [intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0]
+
+
+def tracker_transform(calibration: Calibration) -> Transform:
+    """camera_depth <- tracker of ``calibration`` for /tf (the tracker's axes in the camera frame, mm)."""
+    q = Rotation.from_matrix(calibration.rotation).as_quat()  # x, y, z, w
+    return Transform("camera_depth", "tracker", tuple(float(v) for v in calibration.translation_mm),
+                     (float(q[3]), float(q[0]), float(q[1]), float(q[2])))
+
+
+def status_state(status: dict[str, Any]) -> str:
+    """The /status message's state of a service status snapshot: ``recording`` or ``running``."""
+    return "recording" if status.get("recording", {}).get("active") else "running"
+
+
 class SessionRecorder:
     """The writer of one session plus the bookkeeping the status needs."""
 
@@ -50,7 +69,7 @@ class SessionRecorder:
                  queue_capacity: int, calibration: Calibration, attachments: list[tuple[str, str, bytes]],
                  devices: dict[str, str], config: dict[str, Any], clock_ns: Callable[[], int] = time.monotonic_ns,
                  realtime_offset_ns: int | None = None, disk_free_bytes: Callable[[Path], int] | None = None,
-                 open_file: Callable[[Path], Any] | None = None) -> None:
+                 open_file: Callable[[Path], Any] | None = None, depth_codec: str = DEFAULT_CODEC) -> None:
         self.session = session
         self.clock_ns = clock_ns
         session.directory.mkdir(parents=True, exist_ok=True)
@@ -58,7 +77,7 @@ class SessionRecorder:
         self.first_path = first
         self._disk_free = disk_free_bytes or (lambda d: shutil.disk_usage(d).free)
         wcfg = WriterConfig(
-            path=first, chunk_compression=compression, rotate_duration_s=rotate_duration_s,
+            path=first, chunk_compression=compression, depth_codec=depth_codec, rotate_duration_s=rotate_duration_s,
             rotate_size_bytes=int(rotate_size_mb * 1e6) if rotate_size_mb else None,
             fsync_interval_s=fsync_interval_s or None, min_free_bytes=int(min_free_disk_mb * 1e6),
             queue_max_items=queue_capacity,
@@ -72,12 +91,8 @@ class SessionRecorder:
         now = clock_ns()
         session.files = [first]
         intr = calibration.intrinsics
-        self.writer.put_calibration(now, intr.width, intr.height,
-                                    [intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0],
-                                    list(intr.distortion))
-        q = Rotation.from_matrix(calibration.rotation).as_quat()  # x, y, z, w: tracker axes in camera frame
-        self.writer.put_transforms(now, [Transform("camera_depth", "tracker", tuple(float(v) for v in calibration.translation_mm),
-                                                   (float(q[3]), float(q[0]), float(q[1]), float(q[2])))], latched=True)
+        self.writer.put_calibration(now, intr.width, intr.height, intrinsics_k(calibration), list(intr.distortion))
+        self.writer.put_transforms(now, [tracker_transform(calibration)], latched=True)
         self.writer.put_marker(now, "start", f"{session.subject}/{session.session} ({session.mode})")
         self._t0_wall = time.monotonic()
         self._bytes_at: list[tuple[float, int]] = []
@@ -131,9 +146,7 @@ class SessionRecorder:
         return self._count(self.writer.put_clock_preroll(capture_ns, preroll))
 
     def put_status(self, status: dict[str, Any]) -> bool:
-        rec = status.get("recording", {})
-        return self._count(self.writer.put_status(self.clock_ns(), "recording" if rec.get("active") else "running",
-                                                  status))
+        return self._count(self.writer.put_status(self.clock_ns(), status_state(status), status))
 
     def put_marker(self, capture_ns: int, text: str) -> bool:
         return self._count(self.writer.put_marker(capture_ns, "mark", text))
