@@ -18,6 +18,7 @@ from bighand_capture.service.control import (
     ControlError,
     ControlServer,
 )
+from tests.e2e.conftest import wait_for
 
 
 def handler(req: dict[str, Any]) -> dict[str, Any]:
@@ -197,9 +198,12 @@ def test_client_that_never_reads_is_cut_off_and_others_are_served(tmp_path: Path
         with socket.socket(socket.AF_UNIX) as hog:
             hog.connect(str(s.path))
             hog.sendall(b'{"cmd":"big"}\n' * n)
+            # the hog reads nothing until the server has given up on it (a client that reads as fast as it
+            # is answered is not one to cut off: waiting on the server's counter, not on time)
+            wait_for(lambda: s.bad_requests >= 1, what="the server to cut off the client that does not read")
             buf = b""
             try:
-                while chunk := hog.recv(65536):  # read only after everything was sent
+                while chunk := hog.recv(65536):
                     buf += chunk
             except ConnectionResetError:
                 pass
