@@ -114,9 +114,11 @@ def _captured_reports(unit_index: int, seconds: float = 2.0) -> list[bytes]:
     """One report (3 group-mode records, 45 bytes) per item, from an emulated unit on virtual time."""
     system = EmulatedSystem(2, 3, rate_hz=RATE_HZ, origin_ns=0)
     unit = system.units[unit_index]
-    unit.receive(commands.select_format(FMT) + commands.fbb_auto_config(3) + commands.set_group_mode(True)
-                 + commands.stream(), 0)
-    data = unit.read(1 << 24, int(seconds * 1e9))
+    # FBB auto-config first (it resets the formats), then 600 ms of quiet before the unit takes commands
+    unit.receive(commands.fbb_auto_config(), 0)
+    t0 = int(commands.FBB_AUTO_CONFIG_WAIT_S * 1e9)
+    unit.receive(commands.select_format(FMT) + commands.set_group_mode(True) + commands.stream(), t0)
+    data = unit.read(1 << 24, t0 + int(seconds * 1e9))
     size = 45
     return [data[i : i + size] for i in range(0, len(data) - size + 1, size)]
 
