@@ -50,6 +50,7 @@ TOPIC_STATUS = "/status"  # Status
 TOPIC_LOG = "/log"  # foxglove.Log
 TOPIC_MARKERS = "/session/markers"  # SessionMarker
 TOPIC_CLOCK_PREROLL = "/timing/clock_preroll"  # ClockPreroll, once, at a recording's start
+TOPIC_PROTOCOL_COVERAGE = "/protocol/coverage"  # ProtocolCoverage, 1 Hz while recording (bighand_capture/protocol)
 
 CAMERA_FRAME_ID = "camera_depth"
 
@@ -68,6 +69,7 @@ MESSAGE_CLASSES: dict[str, Any] = {
     TOPIC_LOG: Log,
     TOPIC_MARKERS: proto.SessionMarker,
     TOPIC_CLOCK_PREROLL: proto.ClockPreroll,
+    TOPIC_PROTOCOL_COVERAGE: proto.ProtocolCoverage,
 }
 
 

@@ -46,7 +46,7 @@ from bighand_capture.service.status import Thresholds, assess
 
 log = logging.getLogger(__name__)
 
-COMMANDS = ("status", "record.start", "record.stop", "mark")
+COMMANDS = ("status", "record.start", "record.stop", "mark", "protocol")
 
 
 class Service:
@@ -91,6 +91,7 @@ class Service:
             "record.start": {"subject", "session", "mode", "force"},
             "record.stop": set(),
             "mark": {"text"},
+            "protocol": {"subject", "mode"},
         }.get(cmd, set())
         if cmd not in COMMANDS:
             raise ControlError("unknown_command", f"{cmd!r} is not one of {', '.join(COMMANDS)}")
@@ -100,6 +101,8 @@ class Service:
         try:
             if cmd == "status":
                 return self.status()
+            if cmd == "protocol":
+                return self.protocol_status(request.get("subject"), request.get("mode"))
             if cmd == "record.start":
                 return self.record_start(request.get("subject"), request.get("session"),
                                          request.get("mode", "schemed"), force=request.get("force", False))
@@ -169,6 +172,21 @@ class Service:
         raise ControlError("warming_up", f"the clock models are warming up: {math.ceil(left_s)} s to go ({', '.join(waiting)}); "
                                          "every frame recorded before is annotated timing_unlocked. Wait for "
                                          "'ready' in the status, or record start --force to record anyway")
+
+    def protocol_status(self, subject: object, mode: object) -> dict[str, Any]:
+        """The capture protocol's coverage and next steps (the recording subject's, or ``subject``'s saved
+        coverage) for ``mode`` (default: the recording's, else schemed)."""
+        proto = getattr(self.pipeline, "protocol", None)
+        if proto is None:
+            raise ControlError("unavailable", "this service runs without the capture protocol")
+        subject_s = None if subject is None else validate_name("subject", subject)
+        mode_s = None if mode is None else validate_mode(mode)
+        if subject_s is None and proto.tracker is None:
+            raise ControlError("bad_request", "protocol: nothing recorded since the service started; name a subject")
+        try:
+            return proto.snapshot(subject_s, mode_s)
+        except ValueError as exc:  # a damaged coverage file: name it
+            raise ControlError("bad_coverage", str(exc)) from None
 
     # -- status -------------------------------------------------------------------------------------------
 
@@ -287,6 +305,9 @@ class Service:
         rec = self.pipeline.recorder
         if rec is not None:
             rec.put_status(st)
+        proto = getattr(self.pipeline, "protocol", None)
+        if proto is not None:
+            proto.tick(rec, self.pipeline.clock_ns())
         keys = {a["key"] for a in st["alerts"]}
         for a in st["alerts"]:
             if log_alerts and a["key"] not in self._last_alert_keys:

@@ -15,6 +15,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
+from bighand_capture.protocol.panel import protocol_panel
 from bighand_capture.service.status import AMBER, OK, RED, level_of
 
 STYLE = {OK: "green", AMBER: "yellow", RED: "bold red"}
@@ -144,4 +145,5 @@ def render(status: dict[str, Any]) -> Group:
         al.append(("RED   " if a["level"] == RED else "AMBER ") + a["message"] + "\n", style=STYLE[a["level"]])
     if not alerts:
         al.append("no alerts", style="green")
-    return Group(Panel(head), dev, sen, tim, syn, ikt, rc, qline, Panel(al, title="alerts"))
+    proto = protocol_panel(status.get("protocol"))  # the capture protocol's coverage (docs/PROTOCOL.md)
+    return Group(Panel(head), dev, sen, tim, syn, ikt, rc, *([proto] if proto else []), qline, Panel(al, title="alerts"))

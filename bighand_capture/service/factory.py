@@ -15,6 +15,7 @@ from typing import Any
 
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.hand.shape import HandShape
+from bighand_capture.protocol.service import ProtocolService
 from bighand_capture.service.config import Config
 from bighand_capture.service.conventions import resolve_conventions
 from bighand_capture.service.daemon import Service
@@ -148,6 +149,8 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
                         clock_ns=clock_ns, status_interval_s=config.service.status_interval_s,
                         n_units=len(config.tracker.units),
                         initial_preroll=world.clock_preroll if world is not None and session_preroll else None)
+    # the capture protocol's coverage (docs/PROTOCOL.md), kept beside the recordings
+    pipeline.protocol = ProtocolService(config.recording.directory, mirror=lambda: processor.shape.mirror)
     service = Service(config, pipeline, control=control, warm_up=warm_up_codecs)
     service.model_files = model_files  # the same dict: record_start updates it when a reloaded model applies
     return Built(service, pipeline, processor, world)

@@ -353,6 +353,7 @@ class Pipeline:
         self.started_ns = clock_ns()
         self.sync_idle = threading.Event()
         self.on_results: Callable[[list[Any]], None] | None = None  # observers (demo summary, tests)
+        self.protocol: Any = None  # protocol.service.ProtocolService: counts the recording's frames (coverage)
         self.sync_error: str | None = None
         # monotonic ns of the sync loop's latest turn (Service.not_alive stops the watchdog when it stalls)
         self.sync_beat_ns: int = time.monotonic_ns()
@@ -500,6 +501,8 @@ class Pipeline:
         rec = self.recorder
         if rec is not None and self._sync_epoch == self.results_epoch:  # not results of pre-recording items
             rec.put_results(results)
+            if self.protocol is not None:
+                self.protocol.observe(results, rec)
         if self.on_results is not None:
             self.on_results(results)
 
@@ -571,6 +574,8 @@ class Pipeline:
                 raise RuntimeError(f"already recording {self.session.subject}/{self.session.session}"
                                    if self.session else "already recording")
             rec = self.recorder_factory(session)
+            if self.protocol is not None:  # ready before the recording's first frame reaches the sync thread
+                self.protocol.session_started(session)
             with self._gate:
                 self.raw_epoch = self.results_epoch = self.epoch + 1
                 self.recorder = rec
@@ -605,6 +610,8 @@ class Pipeline:
         sess.stopped_ns = self.clock_ns()
         sess.stop_reason = reason
         rec_summary = rec.close(reason)
+        if self.protocol is not None:
+            self.protocol.session_stopped()
         summary = sess.to_dict() | {"writer": rec_summary}
         self.last_session = summary
         log.info("recording stopped (%s): %s", reason, summary.get("file"))
@@ -661,6 +668,8 @@ class Pipeline:
             status["processor_error"] = str(exc)
         if self.sync_error:
             status["sync_error"] = self.sync_error
+        if self.protocol is not None:
+            status["protocol"] = self.protocol.snapshot()
         rec, sess = self.recorder, self.session
         if rec is not None and sess is not None:
             r = rec.status()

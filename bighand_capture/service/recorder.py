@@ -20,6 +20,8 @@ from scipy.spatial.transform import Rotation
 
 from bighand_capture import __version__
 from bighand_capture.calibration.file import Calibration
+from bighand_capture.recording import schemas as S
+from bighand_capture.recording.proto import ProtocolCoverage
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo as WriterSession, Transform, WriterConfig
 from bighand_capture.service.devices import TrackerChunk
 from bighand_capture.service.processing import FrameResult, SampleBatch
@@ -140,6 +142,18 @@ class SessionRecorder:
 
     def put_log(self, capture_ns: int, level: str, text: str) -> bool:
         return self._count(self.writer.put_log(capture_ns, level.upper(), "service", text))
+
+    def put_protocol_marker(self, capture_ns: int, kind: str, text: str) -> bool:
+        """A capture-protocol event (kind ``transition``, text its JSON) on /session/markers."""
+        return self._count(self.writer.put_marker(capture_ns, kind, text))
+
+    def put_protocol_coverage(self, capture_ns: int, snapshot: dict[str, Any]) -> bool:
+        """The protocol's coverage snapshot on /protocol/coverage (docs/FORMAT.md)."""
+        msg = ProtocolCoverage(capture_ns=capture_ns, subject=str(snapshot.get("subject") or ""),
+                               session=str(snapshot.get("session") or ""), mode=str(snapshot.get("mode") or ""),
+                               values_json=S.dumps_json(snapshot))
+        return self._count(self.writer.put_encoded(S.TOPIC_PROTOCOL_COVERAGE, capture_ns + self.writer.realtime_offset_ns,
+                                                   msg.SerializeToString()))
 
     # -- lifecycle -------------------------------------------------------------------------------------------
 

@@ -322,6 +322,17 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
             ),
         ],
     ),
+    "ProtocolCoverage": (
+        "The capture protocol's coverage of the recording subject, once a second while recording "
+        "(bighand_capture/protocol; docs/PROTOCOL.md).",
+        [
+            ("capture_ns", "int64", False, "capture time of the snapshot, ns"),
+            ("subject", "string", False, "subject id"),
+            ("session", "string", False, "session name (the coverage entry this recording counts into)"),
+            ("mode", "string", False, "'schemed' | 'random' | 'egocentric'"),
+            ("values_json", "string", False, "the coverage snapshot as a JSON object (docs/FORMAT.md)"),
+        ],
+    ),
 }
 
 
@@ -380,6 +391,7 @@ HandAnnotation = _cls("HandAnnotation")
 Status = _cls("Status")
 SessionMarker = _cls("SessionMarker")
 ClockPreroll = _cls("ClockPreroll")
+ProtocolCoverage = _cls("ProtocolCoverage")
 TrackerPortFlags = _cls("TrackerPortFlags")
 
 __all__ = [
@@ -387,6 +399,7 @@ __all__ = [
     "CompressedDepth",
     "DepthFrameMeta",
     "HandAnnotation",
+    "ProtocolCoverage",
     "SessionMarker",
     "Status",
     "TrackerCommand",
