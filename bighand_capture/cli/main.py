@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "bighand_capture.cli.recover",
     "bighand_capture.cli.export",
     "bighand_capture.cli.protocol",  # protocol next
+    "bighand_capture.cli.coverage",
     "bighand_capture.cli.calibrate",
     "bighand_capture.cli.hand",
     "bighand_capture.cli.trakstar",

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from bighand_capture.protocol.poses import FingerRanges, PoseClassifier
 from bighand_capture.protocol.script import ScriptedSession, ScriptedTransition
 from bighand_capture.protocol.transitions import Transition, TransitionDetector
+from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 
 
 def detect(session: ScriptedSession, ranges: FingerRanges | None = None) -> tuple[list[Transition], TransitionDetector]:
@@ -39,3 +42,13 @@ def match(detected: list[Transition], truth: list[ScriptedTransition]) -> int:
 def precision_recall(detected: list[Transition], truth: list[ScriptedTransition]) -> tuple[float, float]:
     m = match(detected, truth)
     return m / max(1, len(detected)), m / max(1, len(truth))
+
+
+def write_recording(path: Path, s: ScriptedSession, session: str, subject: str = "s01", mode: str = "schemed") -> None:
+    """The session's annotations as a recording (in reverse capture order: readers must sort)."""
+    w = RecordingWriter(WriterConfig(path, queue_max_items=100_000),
+                        SessionInfo(1_700_000_000_000_000_000, subject=subject, session=session, mode=mode))
+    w.start()
+    for a in reversed(s.annotations):
+        assert w.put_annotation(a)
+    w.close()

@@ -15,9 +15,8 @@ from bighand_capture.protocol.live import ProtocolTracker
 from bighand_capture.protocol.poses import PAIR_INDEX
 from bighand_capture.protocol.rebuild import add_recording
 from bighand_capture.protocol.script import scripted_session
-from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 
-from .helpers import detect
+from .helpers import detect, write_recording
 
 
 @pytest.fixture(scope="module")
@@ -101,21 +100,12 @@ def test_angle_histogram_bins_and_outside() -> None:
     assert s.angle_outside[6] == 1 and s.angle_outside.sum() == 1
 
 
-def _write(path: Path, s, session: str, subject: str = "s01", mode: str = "schemed") -> None:
-    w = RecordingWriter(WriterConfig(path, queue_max_items=100_000), SessionInfo(1_700_000_000_000_000_000, subject=subject, session=session,
-                                                        mode=mode))
-    w.start()
-    for a in reversed(s.annotations):  # out of capture order: the rebuild sorts
-        assert w.put_annotation(a)
-    w.close()
-
-
 def test_rebuilt_from_a_recording_equals_live(tmp_path: Path, sessions) -> None:
     s = sessions[0]
     live = SubjectCoverage("s01")
     _count(live, "take1", s)
     path = tmp_path / "take1.mcap"
-    _write(path, s, "take1")
+    write_recording(path, s, "take1")
     cov, rec = add_recording(None, path)
     assert cov.to_dict() == live.to_dict()
     assert len(rec.transitions) == live.summary()["transitions"] and not rec.problems
