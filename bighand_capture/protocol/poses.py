@@ -62,9 +62,11 @@ class FingerRanges:
                                  f"({e} deg) by at least 20 deg")
 
     @classmethod
-    def from_range_of_motion(cls, angles_deg: np.ndarray, *, percentile: float = 2.0, source: str = "range-of-motion capture") -> FingerRanges:
-        """Extremes from a range-of-motion capture (N, 31): each finger's curl at the ``percentile`` and
-        ``100 - percentile`` percentiles (robust to a few bad frames). NaN frames are ignored."""
+    def from_range_of_motion(cls, angles_deg: np.ndarray, *, percentile: float = 10.0, source: str = "range-of-motion capture") -> FingerRanges:
+        """Extremes from a range-of-motion capture (N, 31): the subject holds the open hand and the fist a few
+        times; each finger's curl at the ``percentile`` and ``100 - percentile`` percentiles is its
+        extended / bent extreme (the held poses dominate those percentiles, so a finger's typical extreme,
+        not its one-off furthest reach nor a bad frame, sets the range). NaN frames are ignored."""
         a = np.asarray(angles_deg, dtype=np.float64)
         if a.ndim != 2 or a.shape[1] != N_DOF:
             raise ValueError(f"angles_deg: expected shape (N, {N_DOF}), got {a.shape}")
