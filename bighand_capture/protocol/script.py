@@ -22,6 +22,7 @@ from bighand_capture.hand.kinematics import forward_kinematics, shape_frames
 from bighand_capture.hand.names import N_DOF
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.hand.synthetic import add_tracker_noise
+from bighand_capture.protocol.transitions import Transition
 from bighand_capture.recording.annotation import FrameAnnotation
 from bighand_capture.service.demo_session import BENT, EXTENDED, camera_extrinsics, demo_hand_shape
 
@@ -241,3 +242,23 @@ def scripted_session(
         view = new_view
     anns, dof, v = sim.render()
     return ScriptedSession(anns, truth, v[:, 0].copy(), v[:, 1].copy(), dof, excursions, slow, fps, sim.shape)
+
+
+def match_transitions(detected: list[Transition], truth: list[ScriptedTransition]) -> int:
+    """Detected transitions matching a scripted one one-to-one: the same (a, b), and the detected frame
+    range inside the scripted movement (its last frame at a .. its first frame at b, +-1 frame)."""
+    used = np.zeros(len(truth), dtype=bool)
+    n = 0
+    for d in detected:
+        for k, s in enumerate(truth):
+            if not used[k] and (d.a, d.b) == (s.a, s.b) and s.start_frame - 1 <= d.start_frame <= d.end_frame <= s.end_frame + 1:
+                used[k] = True
+                n += 1
+                break
+    return n
+
+
+def precision_recall(detected: list[Transition], truth: list[ScriptedTransition]) -> tuple[float, float]:
+    """(precision, recall) of detected transitions against the script."""
+    m = match_transitions(detected, truth)
+    return m / max(1, len(detected)), m / max(1, len(truth))

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from bighand_capture.protocol.poses import FingerRanges, PoseClassifier
-from bighand_capture.protocol.script import ScriptedSession, ScriptedTransition
+from bighand_capture.protocol.script import ScriptedSession
 from bighand_capture.protocol.transitions import Transition, TransitionDetector
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 
@@ -23,25 +21,6 @@ def detect(session: ScriptedSession, ranges: FingerRanges | None = None) -> tupl
         if tr is not None:
             out.append(tr)
     return out, td
-
-
-def match(detected: list[Transition], truth: list[ScriptedTransition]) -> int:
-    """Detected transitions that match a scripted one one-to-one: the same (a, b), and the detected frame
-    range inside the scripted movement (from its last frame at a to its first frame at b, +-1 frame)."""
-    used = np.zeros(len(truth), dtype=bool)
-    n = 0
-    for d in detected:
-        for k, s in enumerate(truth):
-            if not used[k] and (d.a, d.b) == (s.a, s.b) and s.start_frame - 1 <= d.start_frame <= d.end_frame <= s.end_frame + 1:
-                used[k] = True
-                n += 1
-                break
-    return n
-
-
-def precision_recall(detected: list[Transition], truth: list[ScriptedTransition]) -> tuple[float, float]:
-    m = match(detected, truth)
-    return m / max(1, len(detected)), m / max(1, len(truth))
 
 
 def write_recording(path: Path, s: ScriptedSession, session: str, subject: str = "s01", mode: str = "schemed") -> None:

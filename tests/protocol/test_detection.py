@@ -13,10 +13,10 @@ from bighand_capture.hand.names import N_DOF
 from bighand_capture.protocol.poses import (
     CURL_DOF, N_PAIRS, PAIR_INDEX, PAIRS, FingerRanges, PoseClassifier, pose_instruction, pose_name,
 )
-from bighand_capture.protocol.script import SPEC_NOISE, scripted_session
+from bighand_capture.protocol.script import SPEC_NOISE, precision_recall, scripted_session
 from bighand_capture.protocol.viewpoint import egocentric_region, third_person_region, view_angles
 
-from .helpers import detect, precision_recall
+from .helpers import detect
 
 
 @pytest.fixture(scope="module")
