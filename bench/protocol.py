@@ -29,12 +29,11 @@ import numpy as np
 
 from bighand_capture.protocol.coverage import SubjectCoverage
 from bighand_capture.protocol.live import ProtocolTracker
-from bighand_capture.protocol.poses import PAIRS, PoseClassifier
+from bighand_capture.protocol.poses import PAIRS
 from bighand_capture.protocol.prompts import next_pair
 from bighand_capture.protocol.script import (
-    REAL_JITTER, SPEC_NOISE, HandSimulator, _bits, precision_recall, random_view, scripted_session,
+    REAL_JITTER, SPEC_NOISE, HandSimulator, _bits, detect_transitions, precision_recall, random_view, scripted_session,
 )
-from bighand_capture.protocol.transitions import TransitionDetector
 
 GOAL = math.ceil(0.95 * len(PAIRS))
 SEEDS = (1, 2, 3)
@@ -77,13 +76,7 @@ def operator_run(policy: str, seed: int) -> dict[str, float]:
 
 def detector_figures(noise: tuple[float, float], seed: int) -> dict[str, float]:
     s = scripted_session(400, seed=seed, noise=noise)
-    pc, td = PoseClassifier(), TransitionDetector()
-    detected = []
-    for i, a in enumerate(s.annotations):
-        st = pc.update(a.angles_deg)
-        tr = td.update(i, a.frame_capture_ns, None if st is None else st.extremal)
-        if tr is not None:
-            detected.append(tr)
+    detected, td = detect_transitions(s.annotations)
     p, r = precision_recall(detected, s.transitions)
     return {"precision": round(p, 4), "recall": round(r, 4), "scripted_transitions": len(s.transitions),
             "detected": len(detected), "excursions": s.excursions, "too_slow_scripted": s.slow_moves,

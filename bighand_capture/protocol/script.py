@@ -22,7 +22,8 @@ from bighand_capture.hand.kinematics import forward_kinematics, shape_frames
 from bighand_capture.hand.names import N_DOF
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.hand.synthetic import add_tracker_noise
-from bighand_capture.protocol.transitions import Transition
+from bighand_capture.protocol.poses import FingerRanges, PoseClassifier
+from bighand_capture.protocol.transitions import Transition, TransitionDetector
 from bighand_capture.recording.annotation import FrameAnnotation
 from bighand_capture.service.demo_session import BENT, EXTENDED, camera_extrinsics, demo_hand_shape
 
@@ -262,3 +263,17 @@ def precision_recall(detected: list[Transition], truth: list[ScriptedTransition]
     """(precision, recall) of detected transitions against the script."""
     m = match_transitions(detected, truth)
     return m / max(1, len(detected)), m / max(1, len(truth))
+
+
+def detect_transitions(annotations: list[FrameAnnotation], ranges: FingerRanges | None = None
+                       ) -> tuple[list[Transition], TransitionDetector]:
+    """The pose classifier and the transition detector alone over annotations in order (frame = index)."""
+    pc = PoseClassifier(ranges or FingerRanges())
+    td = TransitionDetector()
+    out = []
+    for i, a in enumerate(annotations):
+        st = pc.update(a.angles_deg)
+        tr = td.update(i, a.frame_capture_ns, None if st is None else st.extremal)
+        if tr is not None:
+            out.append(tr)
+    return out, td

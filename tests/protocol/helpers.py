@@ -4,23 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bighand_capture.protocol.poses import FingerRanges, PoseClassifier
-from bighand_capture.protocol.script import ScriptedSession
+from bighand_capture.protocol.poses import FingerRanges
+from bighand_capture.protocol.script import ScriptedSession, detect_transitions
 from bighand_capture.protocol.transitions import Transition, TransitionDetector
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 
 
 def detect(session: ScriptedSession, ranges: FingerRanges | None = None) -> tuple[list[Transition], TransitionDetector]:
     """The classifier and detector over every annotation of the session, in order."""
-    pc = PoseClassifier(ranges or FingerRanges())
-    td = TransitionDetector()
-    out = []
-    for i, a in enumerate(session.annotations):
-        st = pc.update(a.angles_deg)
-        tr = td.update(i, a.frame_capture_ns, None if st is None else st.extremal)
-        if tr is not None:
-            out.append(tr)
-    return out, td
+    return detect_transitions(session.annotations, ranges)
 
 
 def write_recording(path: Path, s: ScriptedSession, session: str, subject: str = "s01", mode: str = "schemed") -> None:
