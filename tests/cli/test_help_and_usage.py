@@ -9,7 +9,7 @@ from bighand_capture.cli.main import build_parser, main
 COMMANDS = [
     ["run"], ["demo"], ["status"], ["record", "start"], ["record", "stop"], ["mark"], ["devices"],
     ["replay"], ["inspect"], ["recover"], ["export"], ["calibrate"], ["hand", "make"], ["hand", "check"],
-    ["trakstar", "decode"], ["trakstar", "emulate"], ["protocol", "next"], ["coverage"],
+    ["trakstar", "decode"], ["trakstar", "emulate"], ["protocol", "next"], ["protocol", "range"], ["coverage"],
 ]
 
 

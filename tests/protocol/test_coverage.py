@@ -127,3 +127,19 @@ def test_targets_decide_done() -> None:
     e = cov.session("y", "egocentric")
     e.regions[:] = 1
     assert cov.summary()["egocentric_regions_filled"] == 16 and cov.summary()["regions_filled"] == 1
+
+
+def test_range_of_motion_recording_sets_the_subjects_ranges(tmp_path: Path, capsys) -> None:
+    from bighand_capture.cli.main import main
+
+    rom = scripted_session(8, seed=8, reach=0.6, pose_sequence=[0, 31] * 4 + [0], distractors=False)
+    write_recording(tmp_path / "rom.mcap", rom, "rom")
+    assert main(["protocol", "range", str(tmp_path / "rom.mcap"), "--recordings", str(tmp_path / "rec")]) == 0
+    assert capsys.readouterr().out.startswith("s01: finger curl ranges")
+    cov = load_or_new(tmp_path / "rec", "s01")
+    assert cov.ranges.source.startswith("range of motion") and cov.ranges.bent[1] < 180  # a stiff index finger
+    stiff = scripted_session(40, seed=23, reach=0.6)
+    _count(cov, "x", stiff)  # the tracker classifies against the subject's ranges
+    assert cov.summary()["transitions"] >= 0.95 * len(stiff.transitions)
+    _count(default := SubjectCoverage("s01"), "x", stiff)
+    assert default.summary()["transitions"] < 0.5 * len(stiff.transitions)
