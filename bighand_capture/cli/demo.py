@@ -55,6 +55,10 @@ def _summary(st: dict[str, Any], pipe_status: dict[str, Any], results: list[Fram
         "writer": {k: session.get("writer", {}).get(k) for k in ("bytes", "messages", "annotations", "dropped")},
         "elapsed_s": round(elapsed_s, 2),
     }
+    proto = pipe_status.get("protocol") or {}
+    if proto.get("subject") is not None:  # the capture protocol's count of this take (docs/PROTOCOL.md)
+        out["protocol"] = {k: proto.get(k) for k in ("transitions", "pairs_done", "pairs_total", "regions_filled",
+                                                     "too_slow")} | {"next": (proto.get("next") or {}).get("prompt")}
     if truth is not None:
         idx = {int(s): i for i, s in enumerate(truth["sequence"])}
         errs = []
@@ -103,7 +107,13 @@ def _print_summary(s: dict[str, Any]) -> None:
     files = s["files"] or []
     lines.append(f"  recording     {', '.join(files)} ({(w.get('bytes') or 0) / 1e6:.1f} MB, {w.get('annotations')} "
                  f"annotations, {s['duration_s'] or 0:.1f} s)")
+    if "protocol" in s:
+        p = s["protocol"]
+        lines.append(f"  protocol      {p['transitions']} extremal-pose transitions, {p['pairs_done']}/{p['pairs_total']} pairs, "
+                     f"{p['regions_filled']}/16 viewpoint regions; next: {p['next']}")
     lines.append(f"  next          bighand-capture inspect {files[0] if files else 'FILE.mcap'}")
+    if "protocol" in s:
+        lines.append(f"                bighand-capture coverage {files[0] if files else 'FILE.mcap'} --out coverage-report")
     print("\n".join(lines))
 
 

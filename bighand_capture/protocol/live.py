@@ -47,6 +47,7 @@ class ProtocolTracker:
         self.detector = detector or TransitionDetector()
         self.current = CurrentView()
         self.last_transition: Transition | None = None
+        self.last_held = False  # the last observed frame was at an already-held pose (a near-duplicate)
         self._lock = threading.Lock()
         self._angles = np.empty((ANGLE_BLOCK, N_FINGER_DOF))
         self._n_angles = 0
@@ -66,6 +67,7 @@ class ProtocolTracker:
         s = self.session
         if ann.angles_deg is None or ann.joints_camera_mm is None:
             s.unannotated += 1
+            self.last_held = False
             self.detector.update(ann.depth_sequence, ann.frame_capture_ns, None)
             return None
         a = ann.angles_deg
@@ -77,9 +79,10 @@ class ProtocolTracker:
         region = None
         with self._lock:
             s.frames += 1
+            self.last_held = extremal is not None and extremal == held_before
             if extremal is not None:
                 s.pose_frames[extremal] += 1
-                if extremal == held_before:
+                if self.last_held:
                     s.held_frames += 1
             if tr is not None:
                 s.transitions[tr.a, tr.b] += 1

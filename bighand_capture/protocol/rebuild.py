@@ -33,6 +33,9 @@ class RecordingCoverage:
     paths: list[Path]
     transitions: list[Transition] = field(default_factory=list)
     joints_camera_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 21, 3)))  # annotated frames
+    # runs [first, last] of depth_sequence numbers whose frames sit at an already-held pose (near-duplicates
+    # of a still hand: counted, never dropped; a dataset build can subsample them)
+    held_ranges: list[list[int]] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
 
 
@@ -65,10 +68,18 @@ def add_recording(coverage: SubjectCoverage | None, paths: Path | Sequence[Path]
     anns.sort(key=lambda a: a.frame_capture_ns)  # the writer does not keep capture order across channels
     out = RecordingCoverage(subj, session, mode, list(reader.paths))
     joints = []
+    prev_seq = None
     for a in anns:
         tr = tracker.observe(a)
         if tr is not None:
             out.transitions.append(tr)
+        if tracker.last_held:
+            runs = out.held_ranges
+            if runs and runs[-1][1] == prev_seq:
+                runs[-1][1] = a.depth_sequence
+            else:
+                runs.append([a.depth_sequence, a.depth_sequence])
+        prev_seq = a.depth_sequence
         if keep_joints and a.joints_camera_mm is not None:
             joints.append(a.joints_camera_mm)
     tracker.flush()

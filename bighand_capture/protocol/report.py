@@ -37,7 +37,7 @@ DPI = 100
 #: figure size (inches at DPI) and axes rectangles (figure fractions: left, bottom, width, height)
 LAYOUT: dict[str, dict[str, Any]] = {
     "transitions": {"size_in": (8.0, 8.0), "axes": [(0.1, 0.1, 0.75, 0.75)]},
-    "viewpoints": {"size_in": (10.0, 5.0), "axes": [(0.07, 0.12, 0.36, 0.72), (0.55, 0.12, 0.36, 0.72)]},
+    "viewpoints": {"size_in": (10.0, 5.0), "axes": [(0.11, 0.12, 0.34, 0.72), (0.62, 0.12, 0.34, 0.72)]},
     "angles": {"size_in": (15.0, 12.0), "axes": []},
     "embedding": {"size_in": (7.0, 7.0), "axes": [(0.12, 0.1, 0.8, 0.8)]},
 }
@@ -63,7 +63,8 @@ def build_manifest(coverage: SubjectCoverage, recordings: list[RecordingCoverage
                          "held_frames": s.held_frames, "unannotated": s.unannotated, "too_slow": s.too_slow}
                      for k, s in sorted(coverage.sessions.items())},
         "recordings": [{"session": r.session, "mode": r.mode, "files": [str(p) for p in r.paths],
-                        "transitions": [t.to_dict() for t in r.transitions], "problems": r.problems}
+                        "transitions": [t.to_dict() for t in r.transitions], "held_frame_ranges": r.held_ranges,
+                        "problems": r.problems}
                        for r in recordings],
     }
 

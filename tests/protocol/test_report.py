@@ -50,6 +50,9 @@ def test_manifest_counts_match_the_recordings(report) -> None:
     assert man["regions"] == cov.region_frames().tolist() and sum(man["egocentric_regions"]) > 0
     assert len(man["missing_pairs"]) == 496 - man["summary"]["pairs_done"]
     assert sum(len(r["transitions"]) for r in man["recordings"]) == man["summary"]["transitions"]
+    held = [(lo, hi) for r in man["recordings"] for lo, hi in r["held_frame_ranges"]]
+    assert sum(hi - lo + 1 for lo, hi in held) == man["summary"]["held_frames"] > 0  # near-duplicates marked
+    assert all(lo <= hi for lo, hi in held)
     emb = man["plots"]["embedding"]
     assert emb["points"] == man["summary"]["frames"] and 0.3 < sum(emb["explained_variance"]) <= 1.0
 

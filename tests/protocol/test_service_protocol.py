@@ -36,6 +36,8 @@ def services(tmp_path: Path):
         config = load_config(cfg)
         _, loaded = run_checks(config)
         b = build_service(config, loaded.shape, loaded.calibration)
+        assert b.world is not None
+        b.world.hold()  # the session plays once the take started: the recording holds all of it
         b.service.start()
         started.append(b)
         return b
@@ -49,6 +51,8 @@ def services(tmp_path: Path):
 def _take(built: Built, session: str) -> tuple[dict[str, Any], dict[str, Any]]:
     with ControlClient(built.service.config.control.socket) as c:
         c.call("record.start", subject="s01", session=session, mode="schemed")
+        assert built.world is not None
+        built.world.release()
         wait_for(lambda: built.pipeline.wait_drained(0.2), what="the session to play to its end")
         assert built.pipeline.flush()
         built.service.tick(log_alerts=False)  # one status round: /protocol/coverage into the recording
@@ -90,6 +94,11 @@ def test_live_coverage_markers_persistence_and_restart(services, capsys) -> None
     saved = SubjectCoverage.load(coverage_path(built.service.config.recording.directory, "s01"))
     rebuilt, _ = add_recording(None, path)
     assert saved.sessions["take1"].to_dict() == rebuilt.sessions["take1"].to_dict()
+    out = path.parent / "report"  # the report of the demo take, with its plots
+    assert main(["coverage", str(path), "--out", str(out)]) == 0
+    man = json.loads((out / "s01" / "manifest.json").read_text())
+    assert man["summary"]["pairs_done"] == live["pairs_done"] and all((out / "s01" / p["file"]).is_file()
+                                                                      for p in man["plots"].values())
     built.service.shutdown()
     # a new service process: the subject's coverage is loaded, the next take adds to it
     again = services()
