@@ -13,6 +13,7 @@ Prints one JSON object:
                                     trakSTAR spec (1.4 mm / 0.5 deg)
   classifier_us_per_frame           ProtocolTracker.observe per frame (classifier + detector + viewpoint +
                                     coverage, what the service's sync thread adds per frame): mean, p50, p99
+  status_snapshot                   ProtocolTracker.snapshot for a subject with 20 sessions (once a second)
 Everything is simulated through forward kinematics, tracker noise and the IK (protocol.script); the truth is
 the script. Run: python bench/protocol.py > bench/results/protocol.json
 """
@@ -100,6 +101,24 @@ def classifier_cost() -> dict[str, float]:
             "p99": round(float(np.percentile(per_frame, 99)) / 1e3, 2), "frames": len(s.annotations)}
 
 
+def snapshot_cost() -> dict[str, float]:
+    """ProtocolTracker.snapshot (the status section, once a second, under the lock the sync thread takes):
+    ms for a subject with 20 sessions."""
+    rng = np.random.default_rng(0)
+    cov = SubjectCoverage("bench")
+    for k in range(20):
+        s = cov.session(f"s{k}", "schemed")
+        s.transitions[:] = rng.integers(0, 2, s.transitions.shape)
+        s.regions[:] = rng.integers(0, 1000, s.regions.shape)
+    tracker = ProtocolTracker(cov, "s0", "schemed")
+    times = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        tracker.snapshot()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": round(float(np.median(times)), 3), "sessions": 20}
+
+
 def main() -> None:
     runs = {p: [operator_run(p, seed) for seed in SEEDS] for p in ("prompted", "unprompted")}
     out = {}
@@ -111,6 +130,7 @@ def main() -> None:
     out["detector"] = {"measured_jitter_0.31mm_0.15deg": detector_figures(REAL_JITTER, 3),
                        "spec_1.4mm_0.5deg": detector_figures(SPEC_NOISE, 4)}
     out["classifier_us_per_frame"] = classifier_cost()
+    out["status_snapshot"] = snapshot_cost()
     out["machine"] = {"python": platform.python_version(), "numpy": np.__version__, "cpu_count_shared": 2}
     print(json.dumps(out, indent=2))
 

@@ -217,11 +217,8 @@ class SubjectCoverage:
         return out
 
     def save(self, path: Path) -> None:
-        """Write atomically (a temporary file renamed over the old one: a crash leaves one or the other)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), separators=(",", ":")))
-        os.replace(tmp, path)
+        """Write atomically (see ``save_document``)."""
+        save_document(self.to_dict(), path)
 
     @classmethod
     def load(cls, path: Path) -> SubjectCoverage:
@@ -230,6 +227,15 @@ class SubjectCoverage:
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not JSON: {e}") from e
         return cls.from_dict(doc, str(path))
+
+
+def save_document(doc: dict[str, Any], path: Path) -> None:
+    """Write a coverage document atomically (a temporary file renamed over the old one: a crash leaves one
+    or the other, never half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, separators=(",", ":")))
+    os.replace(tmp, path)
 
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]")

@@ -113,6 +113,12 @@ class ProtocolTracker:
         with self._lock:
             self._flush_angles()
 
+    def coverage_document(self) -> dict[str, Any]:
+        """The subject's coverage as its JSON document, taken consistently (the sync thread counts on)."""
+        with self._lock:
+            self._flush_angles()
+            return self.coverage.to_dict()
+
     def snapshot(self) -> dict[str, Any]:
         """Coverage summary + the current pose (the status snapshot's ``protocol`` section)."""
         from bighand_capture.protocol.prompts import next_steps

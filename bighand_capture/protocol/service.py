@@ -24,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bighand_capture.protocol.coverage import MODES, SubjectCoverage, coverage_path, load_or_new
+from bighand_capture.protocol.coverage import MODES, SubjectCoverage, coverage_path, load_or_new, save_document
 from bighand_capture.protocol.live import ProtocolTracker
 from bighand_capture.protocol.prompts import next_steps
 
@@ -101,12 +101,11 @@ class ProtocolService:
         tr = self.tracker
         if tr is None:
             return
-        tr.flush()
+        doc = tr.coverage_document()
         with self._lock:
-            doc = tr.coverage
-            path = coverage_path(self.recordings_dir, doc.subject)
+            path = coverage_path(self.recordings_dir, tr.coverage.subject)
             try:
-                doc.save(path)
+                save_document(doc, path)
                 self.save_error = None
             except OSError as exc:
                 self.save_error = f"{path}: {exc}"
