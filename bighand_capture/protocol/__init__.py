@@ -7,8 +7,10 @@ Modules, one job each:
   coverage:    per-subject coverage (496 pairs, 16 regions, per-dof angle histograms), JSON persistence
   live:        ProtocolTracker: annotations in, coverage and markers out (what the service runs per frame)
   prompts:     the next pair / region by largest deficit, as a sentence an operator reads out
+  service:     ProtocolService: the hooks the capture service calls (record start/stop, frames, status)
+  panel:       the coverage panel of `status --watch`
   rebuild:     coverage recomputed from recordings (/hand/annotation)
   report:      summary, PNG plots and a JSON manifest (`bighand-capture coverage`)
-  script:      scripted synthetic sessions with a known truth (tests, bench)
+  script:      simulated subjects and scripted sessions with a known truth (tests, bench)
 docs/PROTOCOL.md describes the axes, bin edges and thresholds.
 """
