@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from pathlib import Path
 
 from bighand_capture.cli.errors import CliError, UsageError
@@ -22,7 +21,6 @@ examples:
   bighand-capture coverage recordings/s01/*/*.mcap --out reports
   bighand-capture coverage take1.mcap --subject s01 --json
 """
-_ROTATED = re.compile(r"^(?P<stem>.+)\.\d{4}\.mcap$")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -36,26 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.set_defaults(func=run)
 
 
-def recording_sets(files: list[Path]) -> list[list[Path]]:
-    """The distinct rotated sets the files belong to (first files first, in the order given)."""
-    from bighand_capture.recording.reader import rotated_set
-
-    out: list[list[Path]] = []
-    seen: set[Path] = set()
-    for f in files:
-        m = _ROTATED.match(f.name)
-        first = f.with_name(m["stem"] + ".mcap") if m else f
-        lone = not first.is_file()  # a piece whose first file is gone: counted on its own
-        key = (f if lone else first).resolve()
-        if key not in seen:
-            seen.add(key)
-            out.append([f] if lone else rotated_set(first))
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     from bighand_capture.protocol.coverage import SubjectCoverage
-    from bighand_capture.protocol.rebuild import RecordingCoverage, add_recording
+    from bighand_capture.protocol.rebuild import RecordingCoverage, add_recording, recording_sets
     from bighand_capture.protocol.report import write_report
     from bighand_capture.recording.reader import RecordingError, RecordingReader
 

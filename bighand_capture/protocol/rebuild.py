@@ -9,6 +9,7 @@ it has none).
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ import numpy as np
 from bighand_capture.protocol.coverage import SubjectCoverage
 from bighand_capture.protocol.live import ProtocolTracker
 from bighand_capture.protocol.transitions import Transition
-from bighand_capture.recording.reader import RecordingReader
+from bighand_capture.recording.reader import RecordingReader, rotated_set
 from bighand_capture.recording.schemas import TOPIC_ANNOTATION, annotation_from_proto
 
 
@@ -47,15 +48,15 @@ def _mirror(reader: RecordingReader) -> float:
 
 
 def add_recording(coverage: SubjectCoverage | None, paths: Path | Sequence[Path], *, keep_joints: bool = False,
-                  subject: str | None = None) -> tuple[SubjectCoverage, RecordingCoverage]:
+                  subject: str | None = None, session: str | None = None) -> tuple[SubjectCoverage, RecordingCoverage]:
     """Count one recording into ``coverage`` (created for its subject when None), replacing that
-    session's earlier entry. ``subject`` overrides the recording's own. ``keep_joints``: keep the
-    annotated frames' joints (the report's embedding)."""
+    session's earlier entry. ``subject`` and ``session`` override the recording's own. ``keep_joints``:
+    keep the annotated frames' joints (the report's embedding)."""
     reader = RecordingReader(paths)
     info = reader.read_session()
     reader.load_head()
     subj = subject or info.subject
-    session = info.session or reader.paths[0].stem
+    session = session or info.session or reader.paths[0].stem
     mode = info.mode or "schemed"
     if coverage is None:
         coverage = SubjectCoverage(subj)
@@ -87,3 +88,22 @@ def add_recording(coverage: SubjectCoverage | None, paths: Path | Sequence[Path]
         out.joints_camera_mm = np.asarray(joints)
     out.problems = reader.problems()
     return coverage, out
+
+
+_ROTATED = re.compile(r"^(?P<stem>.+)\.\d{4}\.mcap$")
+
+
+def recording_sets(files: Sequence[Path]) -> list[list[Path]]:
+    """The distinct rotated sets the files belong to (in the order given): a set is counted once, whichever
+    of its files are named; a piece whose first file is gone is counted on its own."""
+    out: list[list[Path]] = []
+    seen: set[Path] = set()
+    for f in files:
+        m = _ROTATED.match(f.name)
+        first = f.with_name(m["stem"] + ".mcap") if m else f
+        lone = not first.is_file()
+        key = (f if lone else first).resolve()
+        if key not in seen:
+            seen.add(key)
+            out.append([f] if lone else rotated_set(first))
+    return out

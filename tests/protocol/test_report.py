@@ -95,3 +95,27 @@ def test_summary_printed_and_bad_files(tmp_path: Path, report, capsys) -> None:
     out = capsys.readouterr().out
     assert out.startswith("s09: 1 recording(s)") and (tmp_path / "s09" / "viewpoints.png").is_file()
     assert main(["coverage", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_export_manifests_per_file_and_merged(tmp_path: Path, report) -> None:
+    from bighand_capture.protocol.exporting import write_export_manifests
+
+    d, man = report
+    doc = write_export_manifests([d / "a.mcap", d / "b.mcap"], tmp_path)
+    per_a = json.loads((tmp_path / "a" / "coverage.json").read_text())
+    per_b = json.loads((tmp_path / "b" / "coverage.json").read_text())
+    merged = json.loads((tmp_path / "coverage.json").read_text())["subjects"]["s01"]
+    assert merged == doc["subjects"]["s01"]
+    assert merged["transition_matrix"] == man["transition_matrix"]  # the same as the report over both files
+    m = np.asarray(per_a["transition_matrix"]) + np.asarray(per_b["transition_matrix"])
+    assert m.tolist() == merged["transition_matrix"] and merged["summary"]["sessions"] == ["a", "b"]
+
+
+def test_export_manifest_keeps_two_recordings_of_one_session_name(tmp_path: Path, report) -> None:
+    from bighand_capture.protocol.exporting import write_export_manifests
+
+    d, _ = report
+    other = tmp_path / "c.mcap"
+    write_recording(other, scripted_session(5, seed=33, t0_ns=5 * 10**12), "a")  # the session name of a.mcap
+    doc = write_export_manifests([d / "a.mcap", other], tmp_path / "out")
+    assert doc["subjects"]["s01"]["summary"]["sessions"] == ["a", "a@c.mcap"]
