@@ -56,7 +56,10 @@ class ProtocolService:
         except ValueError as exc:  # a damaged coverage file must not stop a capture: start a new one
             log.error("coverage of %s not loaded (%s); counting from empty, the file is kept as .bad", session.subject, exc)
             p = coverage_path(self.recordings_dir, session.subject)
-            p.replace(p.with_name(p.name + ".bad"))
+            try:
+                p.replace(p.with_name(p.name + ".bad"))
+            except OSError as err:
+                log.error("could not set %s aside: %s", p, err)
             cov = SubjectCoverage(session.subject)
         with self._lock:
             self.tracker = ProtocolTracker(cov, session.session, session.mode, mirror=self.mirror())

@@ -143,3 +143,19 @@ def test_range_of_motion_recording_sets_the_subjects_ranges(tmp_path: Path, caps
     assert cov.summary()["transitions"] >= 0.95 * len(stiff.transitions)
     _count(default := SubjectCoverage("s01"), "x", stiff)
     assert default.summary()["transitions"] < 0.5 * len(stiff.transitions)
+
+
+def test_a_damaged_coverage_file_is_set_aside_at_record_start(tmp_path: Path) -> None:
+    from bighand_capture.protocol.service import ProtocolService
+    from bighand_capture.service.sessions import SessionInfo as ServiceSession
+
+    p = coverage_path(tmp_path, "s01")
+    p.parent.mkdir(parents=True)
+    p.write_text("{not json")
+    svc = ProtocolService(tmp_path)
+    svc.session_started(ServiceSession("s01", "t1", "schemed", tmp_path / "s01" / "t1", 0, 0.0))
+    assert p.with_name("s01.json.bad").read_text() == "{not json"
+    assert SubjectCoverage.load(p).sessions["t1"].frames == 0  # a fresh file, saved at the start
+    assert svc.snapshot()["active"] and svc.snapshot()["session"] == "t1"
+    svc.session_stopped()
+    assert not svc.snapshot()["active"]
