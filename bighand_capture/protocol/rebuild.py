@@ -38,6 +38,7 @@ class RecordingCoverage:
     # of a still hand: counted, never dropped; a dataset build can subsample them)
     held_ranges: list[list[int]] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    mirror: float = 1.0  # +1 right hand, -1 left (from the recording's hand.toml)
 
 
 def _mirror(reader: RecordingReader) -> float:
@@ -67,7 +68,7 @@ def add_recording(coverage: SubjectCoverage | None, paths: Path | Sequence[Path]
     tracker = ProtocolTracker(coverage, session, mode, mirror=_mirror(reader))
     anns = [annotation_from_proto(msg) for _, _, msg, _ in reader.iter_messages([TOPIC_ANNOTATION])]
     anns.sort(key=lambda a: a.frame_capture_ns)  # the writer does not keep capture order across channels
-    out = RecordingCoverage(subj, session, mode, list(reader.paths))
+    out = RecordingCoverage(subj, session, mode, list(reader.paths), mirror=tracker.mirror)
     joints = []
     prev_seq = None
     for a in anns:

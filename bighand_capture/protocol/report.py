@@ -7,9 +7,11 @@ cell's pixel from the manifest alone; see ``LAYOUT``):
 - ``viewpoints.png``: frames per viewpoint region, third person (left) and egocentric (right): columns
   yaw bins, rows pitch bins (bottom = bin 0), docs/PROTOCOL.md;
 - ``angles.png``: per finger dof (5 x 5 panels) the frames per angle bin over its anatomical range;
-- ``embedding.png``: a 2-D embedding of the 63-D poses (joints relative to the wrist, camera mm). The paper
-  used t-SNE; this is PCA (numpy SVD: deterministic, linear in the frames, no extra dependency, and the
-  axes mean something: the first two principal directions, their explained variance in the manifest).
+- ``embedding.png``: 2-D embeddings of the 63-D poses (joints relative to the wrist, mm): in camera axes
+  (viewpoint and articulation together) and in the hand frame (articulation only), as the paper's
+  figure's right and middle panels. The paper used t-SNE; this is PCA (numpy SVD: deterministic, linear in
+  the frames, no extra dependency, and the axes mean something: the first two principal directions,
+  their explained variance in the manifest).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import Normalize  # noqa: E402
 
+from bighand_capture.hand.kinematics import hand_frame  # noqa: E402
 from bighand_capture.hand.names import FINGER_DOF, FINGERS  # noqa: E402
 from bighand_capture.protocol.coverage import ANGLE_BINS, SubjectCoverage, angle_bin_edges  # noqa: E402
 from bighand_capture.protocol.poses import PAIRS  # noqa: E402
@@ -39,7 +42,7 @@ LAYOUT: dict[str, dict[str, Any]] = {
     "transitions": {"size_in": (8.0, 8.0), "axes": [(0.1, 0.1, 0.75, 0.75)]},
     "viewpoints": {"size_in": (10.0, 5.0), "axes": [(0.11, 0.12, 0.34, 0.72), (0.62, 0.12, 0.34, 0.72)]},
     "angles": {"size_in": (15.0, 12.0), "axes": []},
-    "embedding": {"size_in": (7.0, 7.0), "axes": [(0.12, 0.1, 0.8, 0.8)]},
+    "embedding": {"size_in": (13.0, 6.5), "axes": [(0.07, 0.1, 0.4, 0.78), (0.57, 0.1, 0.4, 0.78)]},
 }
 MAX_EMBEDDING_POINTS = 20000
 
@@ -129,6 +132,7 @@ def plot_angles(manifest: dict[str, Any], path: Path) -> dict[str, Any]:
     target = manifest["summary"]["targets"]["angle_bin_frames"]
     fig = _figure("angles")
     axes = fig.subplots(5, 5)
+    fig.subplots_adjust(hspace=0.55, wspace=0.3)
     for k in range(25):
         ax = axes[k // 5][k % 5]
         e = np.asarray(edges[k])
@@ -142,10 +146,9 @@ def plot_angles(manifest: dict[str, Any], path: Path) -> dict[str, Any]:
     return _save(fig, path)
 
 
-def embed(joints_mm: np.ndarray) -> tuple[np.ndarray, list[float]]:
-    """PCA of the wrist-relative 63-D poses -> (N, 2) points and the two explained-variance ratios."""
-    x = np.asarray(joints_mm, dtype=np.float64).reshape(len(joints_mm), 21, 3)
-    x = (x - x[:, :1]).reshape(len(x), 63)
+def embed(x63: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    """PCA of (N, 63) poses -> (N, 2) points and the two explained-variance ratios."""
+    x = np.asarray(x63, dtype=np.float64).reshape(len(x63), 63)
     x = x[np.all(np.isfinite(x), axis=1)]
     if len(x) < 3:
         return np.zeros((0, 2)), [0.0, 0.0]
@@ -155,30 +158,47 @@ def embed(joints_mm: np.ndarray) -> tuple[np.ndarray, list[float]]:
     return xc @ vt[:2].T, [float(v) for v in var[:2] / var.sum()]
 
 
-def plot_embedding(manifest: dict[str, Any], joints_mm: np.ndarray, path: Path) -> dict[str, Any]:
-    """The embedding of (a deterministic stride subsample of) the poses; its numbers go into the manifest."""
-    step = max(1, len(joints_mm) // MAX_EMBEDDING_POINTS)
-    pts, ratio = embed(joints_mm[::step])
+def pose_views(joints_mm: np.ndarray, mirror: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 63) wrist-relative joints in camera axes (viewpoint + articulation, the paper's 'combined'
+    embedding) and in the hand frame (articulation only)."""
+    j = np.asarray(joints_mm, dtype=np.float64).reshape(-1, 21, 3)
+    rel = j - j[:, :1]
+    h = hand_frame(j[:, 0], j[:, 2], j[:, 3], j[:, 5], mirror)  # (N, 3, 3) columns = hand axes
+    local = np.einsum("nji,nkj->nki", h, rel)  # H^T (x - wrist)
+    return rel.reshape(-1, 63), local.reshape(-1, 63)
+
+
+def plot_embedding(manifest: dict[str, Any], views: tuple[np.ndarray, np.ndarray], path: Path) -> dict[str, Any]:
+    """Two embeddings of (a deterministic stride subsample of) the poses; their numbers go into the manifest."""
+    combined, articulation = views
+    step = max(1, len(combined) // MAX_EMBEDDING_POINTS)
     fig = _figure("embedding")
-    ax = fig.add_axes(LAYOUT["embedding"]["axes"][0])
-    ax.scatter(pts[:, 0], pts[:, 1], s=1, alpha=0.4, color="tab:blue")
-    ax.set_xlabel(f"PC1 mm ({100 * ratio[0]:.0f} % of the variance)")
-    ax.set_ylabel(f"PC2 mm ({100 * ratio[1]:.0f} % of the variance)")
-    ax.set_title(f"{manifest['summary']['subject']}: 63-D poses (wrist-relative), PCA, {len(pts)} frames")
-    return _save(fig, path) | {"points": int(len(pts)), "stride": step, "explained_variance": ratio}
+    info: dict[str, Any] = {"stride": step}
+    for k, (name, x) in enumerate((("viewpoint_and_articulation", combined), ("articulation", articulation))):
+        pts, ratio = embed(x[::step])
+        ax = fig.add_axes(LAYOUT["embedding"]["axes"][k])
+        ax.scatter(pts[:, 0], pts[:, 1], s=1, alpha=0.4, color="tab:blue")
+        ax.set_xlabel(f"PC1 mm ({100 * ratio[0]:.0f} % of the variance)")
+        ax.set_ylabel(f"PC2 mm ({100 * ratio[1]:.0f} % of the variance)")
+        ax.set_title("wrist-relative, camera axes (view + articulation)" if k == 0 else "in the hand frame (articulation)",
+                     fontsize=10)
+        info[name] = {"points": int(len(pts)), "explained_variance": ratio}
+    fig.suptitle(f"{manifest['summary']['subject']}: 63-D poses, PCA")
+    return _save(fig, path) | info
 
 
 def write_report(coverage: SubjectCoverage, recordings: list[RecordingCoverage], out_dir: Path) -> dict[str, Any]:
     """Manifest + the four plots into ``out_dir``; returns the manifest (also written as manifest.json)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest = build_manifest(coverage, recordings)
-    joints = [r.joints_camera_mm for r in recordings if len(r.joints_camera_mm)]
-    all_joints = np.concatenate(joints) if joints else np.zeros((0, 21, 3))
+    parts = [pose_views(r.joints_camera_mm, r.mirror) for r in recordings if len(r.joints_camera_mm)]
+    views = (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])) if parts else \
+        (np.zeros((0, 63)), np.zeros((0, 63)))
     manifest["plots"] = {
         "transitions": plot_transitions(manifest, out_dir / "transitions.png"),
         "viewpoints": plot_viewpoints(manifest, out_dir / "viewpoints.png"),
         "angles": plot_angles(manifest, out_dir / "angles.png"),
-        "embedding": plot_embedding(manifest, all_joints, out_dir / "embedding.png"),
+        "embedding": plot_embedding(manifest, views, out_dir / "embedding.png"),
     }
     manifest["layout"] = {k: {"size_in": list(v["size_in"]), "axes": [list(a) for a in v["axes"]], "dpi": DPI}
                           for k, v in LAYOUT.items()}

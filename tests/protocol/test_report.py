@@ -54,7 +54,8 @@ def test_manifest_counts_match_the_recordings(report) -> None:
     assert sum(hi - lo + 1 for lo, hi in held) == man["summary"]["held_frames"] > 0  # near-duplicates marked
     assert all(lo <= hi for lo, hi in held)
     emb = man["plots"]["embedding"]
-    assert emb["points"] == man["summary"]["frames"] and 0.3 < sum(emb["explained_variance"]) <= 1.0
+    for name in ("viewpoint_and_articulation", "articulation"):
+        assert emb[name]["points"] == man["summary"]["frames"] and 0.3 < sum(emb[name]["explained_variance"]) <= 1.0
 
 
 def test_plots_exist_with_their_size(report) -> None:
