@@ -7,6 +7,8 @@ Protocol (one JSON object per line, UTF-8, each request answered by exactly one 
     -> {"cmd": "record.start", "subject": "s01", "session": "day1", "mode": "schemed"}
     -> {"cmd": "record.stop"}
     -> {"cmd": "mark", "text": "subject sneezed"}
+    -> {"cmd": "protocol"}                       (the capture protocol's coverage and next prompt;
+    -> {"cmd": "protocol", "subject": "s01", "mode": "random"}     docs/PROTOCOL.md)
     <- {"ok": false, "error": {"code": "bad_request", "message": "subject: ..."}}
 
 An optional ``"id"`` in a request is echoed in its response. A malformed line, an unknown command or a bad
