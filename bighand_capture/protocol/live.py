@@ -66,15 +66,16 @@ class ProtocolTracker:
         """Count one frame's annotation; returns the transition completed at this frame, if any."""
         s = self.session
         if ann.angles_deg is None or ann.joints_camera_mm is None:
+            # a frame without joints (rejected by sync) says nothing about the pose: the detector does not see
+            # it, so a hold or a move bridges it (the hold and transition times are capture times)
             s.unannotated += 1
             self.last_held = False
-            self.detector.update(ann.depth_sequence, ann.frame_capture_ns, None)
             return None
         a = ann.angles_deg
         st: PoseState | None = self.classifier.update(a)
         extremal = None if st is None else st.extremal
         held_before = self.detector.held
-        tr = self.detector.update(ann.depth_sequence, ann.frame_capture_ns, extremal)
+        tr = None if st is None else self.detector.update(ann.depth_sequence, ann.frame_capture_ns, extremal)
         view = view_angles(ann.joints_camera_mm, self.mirror)
         region = None
         with self._lock:

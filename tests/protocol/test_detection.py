@@ -138,3 +138,19 @@ def test_view_angles_mirror_and_errors() -> None:
     with pytest.raises(ValueError, match="21 joints"):
         view_angles(np.zeros((20, 3)))
     assert egocentric_region(0.0, 10.0) == -1
+
+
+def test_frames_without_joints_are_bridged(session) -> None:
+    # 10 % of the frames rejected by sync (no joints): they say nothing about the pose, holds bridge them
+    from bighand_capture.protocol.coverage import SubjectCoverage
+    from bighand_capture.protocol.live import ProtocolTracker
+    from bighand_capture.recording.annotation import FrameAnnotation
+
+    rng = np.random.default_rng(5)
+    anns = [a if rng.uniform() > 0.1 else FrameAnnotation(a.depth_sequence, a.frame_capture_ns, "rejected", "tracker_gap")
+            for a in session.annotations]
+    tracker = ProtocolTracker(SubjectCoverage("s"), "x")
+    detected = [t for t in map(tracker.observe, anns) if t is not None]
+    precision, recall = precision_recall(detected, session.transitions)
+    assert precision >= 0.99 and recall >= 0.99, (precision, recall)
+    assert tracker.session.unannotated == sum(a.angles_deg is None for a in anns) > 0
