@@ -137,4 +137,7 @@ def run(args: argparse.Namespace) -> int:
                 progress.update(tasks[src], total=total, completed=total)
     if failures:
         raise CliError("export failed for: " + "; ".join(failures))
+    from bighand_capture.protocol.exporting import write_export_manifests  # capture-protocol coverage
+
+    write_export_manifests(list(args.files), args.output)  # DIR/<stem>/coverage.json, DIR/coverage.json
     return 0

@@ -94,6 +94,11 @@ def test_live_coverage_markers_persistence_and_restart(services, capsys) -> None
     saved = SubjectCoverage.load(coverage_path(built.service.config.recording.directory, "s01"))
     rebuilt, _ = add_recording(None, path)
     assert saved.sessions["take1"].to_dict() == rebuilt.sessions["take1"].to_dict()
+    exported = path.parent / "dataset"  # export writes the take's coverage manifest and the merged one
+    assert main(["export", str(path), "-o", str(exported)]) == 0
+    per_file = json.loads((exported / path.stem / "coverage.json").read_text())
+    merged = json.loads((exported / "coverage.json").read_text())["subjects"]["s01"]
+    assert per_file["summary"]["transitions"] == merged["summary"]["transitions"] == len(got)
     out = path.parent / "report"  # the report of the demo take, with its plots
     assert main(["coverage", str(path), "--out", str(out)]) == 0
     man = json.loads((out / "s01" / "manifest.json").read_text())
