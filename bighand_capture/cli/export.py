@@ -161,4 +161,7 @@ def run(args: argparse.Namespace) -> int:
     print("\n".join(summary))
     if failures:
         raise CliError("export failed for: " + "; ".join(failures))
+    from bighand_capture.protocol.exporting import write_export_manifests  # capture-protocol coverage
+
+    write_export_manifests(list(args.files), args.output)  # DIR/<stem>/coverage.json, DIR/coverage.json
     return 0

@@ -33,6 +33,8 @@ COMMAND_MODULES = (
     "bighand_capture.cli.inspect",
     "bighand_capture.cli.recover",
     "bighand_capture.cli.export",
+    "bighand_capture.cli.protocol",  # protocol next
+    "bighand_capture.cli.coverage",
     "bighand_capture.cli.calibrate",
     "bighand_capture.cli.hand",
     "bighand_capture.cli.trakstar",
@@ -47,6 +49,7 @@ COMMAND_MODULE = {
     "recover": "bighand_capture.cli.recover", "export": "bighand_capture.cli.export",
     "calibrate": "bighand_capture.cli.calibrate", "hand": "bighand_capture.cli.hand",
     "trakstar": "bighand_capture.cli.trakstar",
+    "protocol": "bighand_capture.cli.protocol", "coverage": "bighand_capture.cli.coverage",
 }
 
 DESCRIPTION = """\

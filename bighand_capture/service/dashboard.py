@@ -20,10 +20,11 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
+from bighand_capture.protocol.panel import protocol_panel
 from bighand_capture.service.status import AMBER, OK, RED, level_of
 
 STYLE = {OK: "green", AMBER: "yellow", RED: "bold red"}
-FULL_VIEW_ROWS = 64  # what the full view takes with two units, six sensors and a few alerts
+FULL_VIEW_ROWS = 72  # what the full view takes with two units, six sensors, a few alerts and the protocol panel
 
 
 def _fmt(v: Any, spec: str = "", none: str = "-") -> str:
@@ -210,5 +211,7 @@ def render(status: dict[str, Any], height: int | None = None) -> Group:
     qline = Text("queues: " + "  ".join(
         f"{n} {v.get('depth')}/{v.get('capacity')} overflow {v.get('overflow')}" for n, v in q.items()),
         style=STYLE[level_of(alerts, "queues")])
+    proto = protocol_panel(status.get("protocol"))  # the capture protocol's coverage (docs/PROTOCOL.md)
     # the alerts right under the header: what needs doing is read first
-    return Group(Panel(head), Panel(_alerts(alerts, 8), title="alerts"), dev, sen, tim, syn, ikt, rc, qline)
+    return Group(Panel(head), Panel(_alerts(alerts, 8), title="alerts"), dev, sen, tim, syn, ikt, rc,
+                 *([proto] if proto else []), qline)
