@@ -178,7 +178,7 @@ class HardwareTrackerSource(TrackerSource):
                         self.fmt, unit=unit, group_mode=True, ports=dec.ports,
                         quaternion_convention=conventions[0], matrix_convention=conventions[1])
         changed = self._apply_health(unit, dec)
-        restarted = dec.records > 0 and any(cmd == STREAM_COMMAND for _, cmd in sent)
+        restarted = bool(sent) and dec.records > 0 and any(cmd == STREAM_COMMAND for _, cmd in sent)
         if restarted:
             # the driver started a new stream (a reconnect, a health probe's restart): the unit's report
             # counter restarted, so the decoder does too (the clock starts a new segment, not 0.5 s of

@@ -69,6 +69,7 @@ __all__ = [
     "angles_deg_from_matrix",
     "encode_record",
     "matrix_from_angles_deg",
+    "orientation_words",
     "pack_words",
     "quantize_words",
     "quaternion_from_angles_deg",
@@ -119,6 +120,17 @@ _MAX_ROW_DOT = 0.05  # |row_i . row_j| of a matrix record (a rotation's are 0)
 _MIN_DET = 0.5  # det of a matrix record (a rotation's is 1)
 _PHASE_RE = re.compile(rb"[\x80-\xff]")
 _ORIGIN = (0.0, 0.0, 0.0)
+
+
+def orientation_words(fmt: RecordFormat) -> str | None:
+    """Which orientation words a format carries: "angles", "matrix", "quaternion" or None (position only).
+
+    Angles are fully documented; matrix and quaternion words depend on the unit's conventions
+    (``MatrixConvention``, ``QuaternionConvention``).
+    """
+    layout = _LAYOUTS[fmt]
+    return ("angles" if layout.angles is not None else "matrix" if layout.matrix is not None
+            else "quaternion" if layout.quaternion is not None else None)
 
 
 def record_size(fmt: RecordFormat, group_mode: bool = False, button: bool = False) -> int:

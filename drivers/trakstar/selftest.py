@@ -263,7 +263,7 @@ def run_selftest(unit: TrakstarUnit, *, rate_hz: float = 240.0, stream_s: float 
     base = UnitConfig(rate_hz=rate_hz, ports=ports, mode="poll")
     try:
         first = _point_all(unit, replace(base, fmt=RecordFormat.POSITION_ANGLES), first=True)
-        report.status_word_follows_flock = not any("status word" in n for n in unit.notes)
+        report.status_word_follows_flock = unit.status_word_shows_format
         report.notes += unit.notes
         mats = _point_all(unit, replace(base, fmt=RecordFormat.POSITION_MATRIX))
         quats = _point_all(unit, replace(base, fmt=RecordFormat.POSITION_QUATERNION))

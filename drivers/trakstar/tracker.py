@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from drivers.trakstar.decoder import record_with
+from drivers.trakstar.decoder import orientation_words, record_with
 from drivers.trakstar.errors import (
     TrakstarError,
     TrakstarFatalError,
@@ -53,7 +53,7 @@ from drivers.trakstar.transport import (
     TransportTimeout,
 )
 from drivers.trakstar.selftest import SelfTestReport, run_selftest
-from drivers.trakstar.types import RecordFormat, SensorFlags, TrackerRecord
+from drivers.trakstar.types import SensorFlags, TrackerRecord
 from drivers.trakstar.unit import (
     RECORDS_PER_CYCLE,
     ConfigurationError,
@@ -75,11 +75,6 @@ def _event_level(kind: EventKind, routine: bool) -> int:
     return logging.ERROR if kind == "failed" else logging.INFO if kind in ("connected", "selftest") else logging.WARNING
 
 
-FORMAT_NEEDS: dict[RecordFormat, tuple[str, ...]] = {
-    RecordFormat.MATRIX: ("matrix",), RecordFormat.POSITION_MATRIX: ("matrix",),
-    RecordFormat.QUATERNION: ("quaternion",), RecordFormat.POSITION_QUATERNION: ("quaternion",),
-}
-"""Which undocumented conventions a record format's orientation words depend on (angles: none)."""
 
 SENSOR_NAMES: tuple[str, ...] = ("S1", "S2", "S3", "S4", "S5", "S6")
 SENSOR_ROLES: dict[str, str] = {
@@ -346,16 +341,16 @@ class _UnitRunner:
         kind: EventKind = "selftest" if report.ok else "warning"
         self.tracker.emit(kind, self.index, f"unit {self.index}: " + report.to_text())
         config = spec.config
-        fmt = FORMAT_NEEDS.get(config.fmt, ())
+        words = orientation_words(config.fmt)
         unknown = False
         if spec.auto_quaternion:
             if report.quaternion is not None:
                 config = replace(config, quaternion_convention=report.quaternion)
-            unknown |= "quaternion" in fmt and report.quaternion is None
+            unknown |= words == "quaternion" and report.quaternion is None
         if spec.auto_matrix:
             if report.matrix is not None:
                 config = replace(config, matrix_convention=report.matrix)
-            unknown |= "matrix" in fmt and report.matrix is None
+            unknown |= words == "matrix" and report.matrix is None
         self.stats.conventions_unknown = unknown
         if config.mode == "stream" and report.recommended_mode == "poll":
             config = replace(config, mode="poll")

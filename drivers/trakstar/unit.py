@@ -378,6 +378,7 @@ class TrakstarUnit:
         self._poll_decoders: dict[int, object] = {}
         self.transmitter_selected = False  # NEXT TRANSMITTER 0x30 0x00 was sent (0x30 0xFF at close)
         self.notes: list[str] = []  # what configure() found that the self-test and the log should say
+        self.status_word_shows_format: bool | None = None  # the Flock status word layout held at configure()
 
     @property
     def description(self) -> str:
@@ -644,7 +645,8 @@ class TrakstarUnit:
             self._poll_counter = counter
             self.config = None
         status = self._parse(Param.STATUS, commands.parse_status_word, active[0])
-        if status.record_format is not config.fmt:
+        self.status_word_shows_format = status.record_format is config.fmt
+        if not self.status_word_shows_format:
             self.notes.append(
                 f"port {active[0]} answers POINT in {config.fmt.name} but its status word 0x{status.raw:04x} "
                 f"shows format {status.record_format.name if status.record_format else '?'}: the status word "

@@ -412,3 +412,10 @@ def test_restart_stream_restarts_the_counter_and_flags_the_first_report() -> Non
     assert [(r.counter, r.port) for r in after] == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)]
     assert [bool(r.flags & SensorFlags.AFTER_RECONNECT) for r in after] == [True] * 3 + [False] * 3
     assert dec.bytes_discarded == 5 and dec.records_lost == 0  # the cut record's head, not a loss
+
+
+def test_orientation_words_of_each_format() -> None:
+    from drivers.trakstar.decoder import orientation_words
+
+    assert [orientation_words(f) for f in RecordFormat] == [
+        None, "angles", "matrix", "angles", "matrix", "quaternion", "quaternion"]
