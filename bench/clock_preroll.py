@@ -24,7 +24,7 @@ import numpy as np
 from bighand_capture.calibration.file import load_calibration
 from bighand_capture.hand.shape import load_hand_shape
 from bighand_capture.recording import schemas as S
-from bighand_capture.service.demo_session import SENSOR_PORTS
+from bighand_capture.sim.demo_session import SENSOR_PORTS
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.sim import SimConfig, simulate, with_jitter
 from bighand_capture.timing.preroll import CAMERA_STREAM, ClockLog, ClockPreroll

@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bighand_capture.service.control import ControlServer  # noqa: E402
+from bighand_capture.control.socket_protocol import ControlServer  # noqa: E402
 
 
 def main() -> None:

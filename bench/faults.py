@@ -44,7 +44,7 @@ from mcap.records import Message  # noqa: E402
 
 from bighand_capture.recording.reader import scan_records  # noqa: E402
 from bighand_capture.recording.recover import recover_file  # noqa: E402
-from bighand_capture.service.control import MAX_CONNECTIONS, ControlClient, ControlClientError, ControlServer  # noqa: E402
+from bighand_capture.control.socket_protocol import MAX_CONNECTIONS, ControlClient, ControlClientError, ControlServer  # noqa: E402
 from bighand_capture.sim.faults import (  # noqa: E402
     GatedHandler,
     bad_messages,
@@ -143,7 +143,7 @@ def control_faults(tmp: Path) -> dict[str, Any]:
         server.stop()
     # hostile JSON
     tb = _Tracebacks()
-    logging.getLogger("bighand_capture.service.control").addHandler(tb)
+    logging.getLogger("bighand_capture.control.socket_protocol").addHandler(tb)
     server = ControlServer(tmp / "j.sock", lambda r: {"cmd": r["cmd"]})
     server.start()
     lines = [b"[" * 60_000, b'{"cmd":"status","x":' + b"[" * 30_000 + b"]" * 30_000 + b"}",
@@ -157,7 +157,7 @@ def control_faults(tmp: Path) -> dict[str, Any]:
             c.call("status")
     finally:
         server.stop()
-        logging.getLogger("bighand_capture.service.control").removeHandler(tb)
+        logging.getLogger("bighand_capture.control.socket_protocol").removeHandler(tb)
     out["control_hostile_json"] = {"injected": len(lines), "survived": ok, "tracebacks_logged": tb.count}
     return out
 

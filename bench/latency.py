@@ -9,7 +9,7 @@ MCAP round trip, which is lossless). Figures: bias and sigma of (estimate - trut
 often the 95 % interval covers the truth. The truth is the generator's (frame capture time - true
 mid-exposure instant, less the tracker clock's error), not the estimator's.
 
-demo_joint_error_mm: the demo session (``service.demo_session``, 10 s) with 12 ms more camera latency than
+demo_joint_error_mm: the demo session (``sim.demo_session``, 10 s) with 12 ms more camera latency than
 its configuration knows. "uncalibrated": replayed with its configuration (camera.latency_us = the known
 9 ms floor). "calibrated": a waving session recorded with the same camera model (fitted hardware clock,
 arrival floor 9 + 12 ms, configuration 9 ms) is written as an MCAP and calibrated by the CLI's path
@@ -85,8 +85,8 @@ def _joint_error_mm(path: Path, truth: dict[str, np.ndarray]) -> float:
 def demo(duration_s: float, work: Path) -> dict[str, object]:
     """Joint error of the demo session with 12 ms unknown camera latency, without and with the calibration."""
     from bighand_capture.cli.calibrate_latency import estimate_from_recording, timing_calibration
-    from bighand_capture.service.demo_fixture import write_demo_fixture
-    from bighand_capture.service.demo_session import DemoSpec
+    from bighand_capture.sim.demo_fixture import write_demo_fixture
+    from bighand_capture.sim.demo_session import DemoSpec
     from bighand_capture.service.replay import replay_recording
 
     spec = DemoSpec(duration_s=duration_s, injected_latency_ns=INJECTED_NS)

@@ -43,7 +43,7 @@ from bench.service import cpu_s  # noqa: E402
 from bighand_capture.live.server import TOPICS, LiveServer  # noqa: E402
 from bighand_capture.live.settings import LiveConfig  # noqa: E402
 from bighand_capture.recording import schemas as S  # noqa: E402
-from bighand_capture.service.checks import run_checks  # noqa: E402
+from bighand_capture.checks.startup import run_checks  # noqa: E402
 from bighand_capture.service.config import load_config  # noqa: E402
 from bighand_capture.service.factory import build_service, with_overrides  # noqa: E402
 

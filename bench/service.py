@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bighand_capture.service.checks import run_checks  # noqa: E402
+from bighand_capture.checks.startup import run_checks  # noqa: E402
 from bighand_capture.service.config import load_config  # noqa: E402
 from bighand_capture.service.factory import build_service, with_overrides  # noqa: E402
 

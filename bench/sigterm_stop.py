@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bighand_capture.recording.inspection import inspect_recording  # noqa: E402
-from bighand_capture.service.control import ControlClient, ControlClientError  # noqa: E402
+from bighand_capture.control.socket_protocol import ControlClient, ControlClientError  # noqa: E402
 
 
 def _config(tmp: Path) -> Path:

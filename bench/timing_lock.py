@@ -20,8 +20,8 @@ import json
 import sys
 import time
 
-from bighand_capture.service.demo_fixture import demo_calibration
-from bighand_capture.service.demo_session import DemoSpec, generate
+from bighand_capture.sim.demo_fixture import demo_calibration
+from bighand_capture.sim.demo_session import DemoSpec, generate
 from bighand_capture.sim import JITTER_MODELS
 from bighand_capture.sim.lock import CONDITIONS, SOURCES, run_scenario
 from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS

@@ -14,7 +14,7 @@ from typing import Any
 
 from bighand_capture.cli.errors import CliError, UsageError
 from bighand_capture.service.config import ConfigError, socket_path_for
-from bighand_capture.service.control import ControlClient, ControlClientError
+from bighand_capture.control.socket_protocol import ControlClient, ControlClientError
 from bighand_capture.service.sessions import CAPTURE_MODES
 
 # Only light modules above (no numpy, scipy, IK or pipeline): `mark` should reach the service in tens of
@@ -121,7 +121,7 @@ def cmd_status(args: argparse.Namespace) -> int:
             return 0
         from rich.console import Console
 
-        from bighand_capture.service.dashboard import render
+        from bighand_capture.dashboard.view import render
 
         console = Console()
         console.print(render(_call(args, "status"), height=console.height if console.is_terminal else None))
@@ -139,7 +139,7 @@ def _watch(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.live import Live
 
-    from bighand_capture.service.dashboard import render
+    from bighand_capture.dashboard.view import render
 
     watcher = _Watcher(args)
     console = Console()

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from bighand_capture.cli.errors import CliError
-from bighand_capture.service.checks import StartupError, run_checks
+from bighand_capture.checks.startup import StartupError, run_checks
 from bighand_capture.service.config import ConfigError, load_config
 from bighand_capture.service.factory import build_service, with_overrides
 from bighand_capture.service.processing import FrameResult

@@ -11,7 +11,7 @@ from pathlib import Path
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.cli.errors import CliError, UsageError
 from bighand_capture.hand.shape import HandShape
-from bighand_capture.service.checks import StartupError, run_checks
+from bighand_capture.checks.startup import StartupError, run_checks
 from bighand_capture.service.config import (
     DEFAULT_CONFIG_PATH,
     Config,

@@ -25,7 +25,7 @@ from bighand_capture.hand.synthetic import add_tracker_noise
 from bighand_capture.protocol.poses import FingerRanges, PoseClassifier
 from bighand_capture.protocol.transitions import Transition, TransitionDetector
 from bighand_capture.recording.annotation import FrameAnnotation
-from bighand_capture.service.demo_session import BENT, EXTENDED, camera_extrinsics, demo_hand_shape
+from bighand_capture.sim.demo_session import BENT, EXTENDED, camera_extrinsics, demo_hand_shape
 
 REAL_JITTER = (0.31, 0.15)  # mm, deg RMS: measured on the real units (bench/results/ik.json)
 SPEC_NOISE = (1.4, 0.5)  # trakSTAR specification

@@ -520,9 +520,9 @@ class TrackerPortFlagsChange:
     """The health flags a tracker unit's records carry from its read arriving at ``before_read_ns`` on.
 
     Recorded on /tracker/unitN/port_flags when the flags a unit's decoder puts on its records changed:
-    the driver's health probes (real hardware; see ``service.hardware.HardwareTrackerSource``) or, in a
+    the driver's health probes (real hardware; see ``devices.hardware.HardwareTrackerSource``) or, in a
     session of the mock devices, the changes of the session they play and ``sensor_flags`` faults
-    (``service.mock``); and with a recording's first read of a unit that starts flagged. ``flags`` maps every port of the
+    (``devices.mock``); and with a recording's first read of a unit that starts flagged. ``flags`` maps every port of the
     unit (0-based) to its ``SensorFlags`` bits (0: healthy); it replaces the flags in force before. A
     consumer decoding the raw reads sets them on its decoder (``RecordDecoder.set_port_flags``) before
     feeding that read, as replay does, to get the records the live service got.

@@ -1,1 +1,1 @@
-"""service."""
+"""The capture service: config, pipeline threads, recorder, status and the daemon that runs them."""

@@ -31,7 +31,7 @@ from typing import Any
 from bighand_capture import __version__
 from bighand_capture.service.config import Config, load_config
 from bighand_capture.service.config import socket_path_for  # noqa: F401 - moved to config.py (light for the clients); kept importable here
-from bighand_capture.service.control import ControlError, ControlServer
+from bighand_capture.control.socket_protocol import ControlError, ControlServer
 from bighand_capture.service.pipeline import Pipeline
 from bighand_capture.service.sdnotify import SdNotifier
 from bighand_capture.service.sessions import (

@@ -17,10 +17,10 @@ from bighand_capture.calibration.file import Calibration
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.protocol.service import ProtocolService
 from bighand_capture.service.config import Config
-from bighand_capture.service.conventions import resolve_conventions
+from bighand_capture.devices.conventions import resolve_conventions
 from bighand_capture.service.daemon import Service
-from bighand_capture.service.devices import DepthSource, TrackerSource
-from bighand_capture.service.mock import MockWorld
+from bighand_capture.devices.sources import DepthSource, TrackerSource
+from bighand_capture.devices.mock import MockWorld
 from bighand_capture.service.pipeline import MERGE_STALL_NS, Pipeline
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.recorder import SessionRecorder
@@ -79,7 +79,7 @@ def build_devices(config: Config, *, pace: str | None = None, loop: bool | None 
                                   resolve_conventions(config, world.session_metadata, u))
                     for u in range(len(config.tracker.units))]
         return trackers, world.camera(float(config.camera.fps)), world
-    from bighand_capture.service.hardware import build_hardware_devices
+    from bighand_capture.devices.hardware import build_hardware_devices
 
     trackers, camera = build_hardware_devices(config, fmt, usb_backend=usb_backend, v4l2_os_layer=v4l2_os_layer)
     return trackers, camera, None

@@ -36,7 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from bighand_capture.service.devices import (
+from bighand_capture.devices.sources import (
     DepthSource,
     DeviceDisconnected,
     DeviceError,

@@ -28,7 +28,7 @@ from bighand_capture.hand.ik import HandIK, PipContinuity, describe_flags
 from bighand_capture.hand.names import SENSOR_NAMES
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.recording.annotation import FrameAnnotation
-from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.status import Window
 from bighand_capture.sync import NO_GAP, SyncResult, Synchroniser, SyncStatus
 from bighand_capture.timing import CameraClock, CycleClock, report_period_ns

@@ -24,7 +24,7 @@ from bighand_capture.recording import schemas as S
 from bighand_capture.recording.codecs import DEFAULT_CODEC
 from bighand_capture.recording.proto import ProtocolCoverage
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo as WriterSession, Transform, WriterConfig
-from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.processing import FrameResult, SampleBatch
 from bighand_capture.service.sessions import SessionInfo
 from bighand_capture.timing.preroll import ClockPreroll

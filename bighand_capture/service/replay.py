@@ -37,8 +37,8 @@ from bighand_capture.recording.reader import (
 )
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 from bighand_capture.service.config import Config, load_config, parse_config
-from bighand_capture.service.devices import TrackerChunk
-from bighand_capture.service.conventions import recorded_conventions, resolve_conventions
+from bighand_capture.devices.sources import TrackerChunk
+from bighand_capture.devices.conventions import recorded_conventions, resolve_conventions
 from bighand_capture.service.factory import processor_settings, unit_ports
 from bighand_capture.service.merge import ArrivalMerger
 from bighand_capture.service.processing import FrameProcessor, FrameResult, SampleBatch

@@ -103,18 +103,37 @@ def chunk_message_counts(path: Path) -> list[tuple[int, int]]:
     return out
 
 
+# The child reports its own peak from /proc/self/status VmHWM, the high-water mark of the memory it
+# mapped after exec. Not ru_maxrss: Linux carries the parent's high-water mark across fork/vfork + exec
+# into the child's ru_maxrss, so a child of a large test process would report the parent's size.
+_PEAK_WRAPPER = """
+import atexit, os, runpy, sys
+def _peak():
+    with open('/proc/self/status') as f:
+        kb = next(int(line.split()[1]) for line in f if line.startswith('VmHWM:'))
+    with open(os.environ['BIGHAND_PEAK_FILE'], 'w') as out:
+        out.write(str(kb * 1024))
+atexit.register(_peak)
+sys.argv[0] = 'bighand-capture'
+runpy.run_module('bighand_capture.cli.main', run_name='__main__')
+"""
+
+
 def run_tool(tmp: Path, *args: str, cwd: Path | None = None) -> tuple[int, int, str, str]:
     """(exit code, peak RSS bytes, stdout, stderr) of ``bighand-capture ARGS`` run in a child process.
 
-    The peak is the child's own ``ru_maxrss`` (from wait4), so nothing else in this process counts.
+    The peak is the child's own resident high-water mark (VmHWM), so nothing of this process counts.
     """
-    so, se = tmp / "stdout", tmp / "stderr"
+    so, se, peak = tmp / "stdout", tmp / "stderr", tmp / "peak_rss_bytes"
+    peak.unlink(missing_ok=True)
+    env = {**os.environ, "BIGHAND_PEAK_FILE": str(peak)}
     with open(so, "wb") as fo, open(se, "wb") as fe:
-        p = subprocess.Popen([sys.executable, "-m", "bighand_capture.cli.main", *args], stdout=fo, stderr=fe,
-                             cwd=cwd)
-        _pid, status, usage = os.wait4(p.pid, 0)
-        p.returncode = os.waitstatus_to_exitcode(status)
-    return p.returncode, usage.ru_maxrss * 1024, so.read_text(), se.read_text()
+        code = subprocess.call([sys.executable, "-c", _PEAK_WRAPPER, *args], stdout=fo, stderr=fe, cwd=cwd,
+                               env=env)
+    if not peak.exists():
+        raise RuntimeError(f"bighand-capture {' '.join(args)} exited {code} without reporting its peak memory "
+                           f"(killed?): {se.read_text()[-2000:]}")
+    return code, int(peak.read_text()), so.read_text(), se.read_text()
 
 
 class GatedHandler:
@@ -127,7 +146,7 @@ class GatedHandler:
         self.release = threading.Event()
 
     def __call__(self, req: dict[str, Any]) -> dict[str, Any]:
-        from bighand_capture.service.control import ControlError
+        from bighand_capture.control.socket_protocol import ControlError
 
         self.order.append(req.get("id"))
         if req.get("id") == "gate":

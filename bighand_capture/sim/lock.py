@@ -30,7 +30,7 @@ import numpy as np
 
 from bighand_capture.calibration.file import Calibration
 from bighand_capture.hand.shape import HandShape
-from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.processing import FrameProcessor, FrameResult, ProcessorSettings, SampleBatch
 from bighand_capture.sim.streams import CameraStream, SimConfig, SimStreams, UnitStream, simulate, true_pose, with_jitter
 from bighand_capture.sync import NO_GAP

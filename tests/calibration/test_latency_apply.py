@@ -20,8 +20,8 @@ from bighand_capture.calibration.intrinsics import Intrinsics
 from bighand_capture.cli.main import main
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.reader import RecordingReader
-from bighand_capture.service.demo_fixture import demo_calibration
-from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, generate
+from bighand_capture.sim.demo_fixture import demo_calibration
+from bighand_capture.sim.demo_session import SENSOR_PORTS, DemoSpec, generate
 from bighand_capture.service.processing import FrameProcessor, FrameResult, ProcessorSettings
 from bighand_capture.sim.waving import WavingSpec, generate_waving, write_waving_recording
 from drivers.depth.frame import DepthFrame, TimestampDomain

@@ -2,7 +2,7 @@
 
 The file is the demo recording with, after its header, a 33 KB zstd chunk that decompresses to 1 GiB,
 a depth image declaring 30000x30000, an invalid DepthFrameMeta and a JSON-encoded annotation channel.
-Each tool's peak resident memory (the child's ru_maxrss, from wait4) must stay far below the bomb, it
+Each tool's peak resident memory (the child's own VmHWM, see sim.faults.run_tool) must stay far below the bomb, it
 must not crash, and what it reads of the rest of the file must equal what it reads of the clean file.
 """
 

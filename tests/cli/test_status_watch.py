@@ -12,7 +12,7 @@ import pytest
 
 from bighand_capture.cli.control import _Watcher
 from bighand_capture.cli.main import main
-from bighand_capture.service.control import ControlServer
+from bighand_capture.control.socket_protocol import ControlServer
 
 STATUS = {"service": {"state": "running", "pid": 1}}
 

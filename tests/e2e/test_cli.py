@@ -11,9 +11,9 @@ from typing import Any
 import pytest
 
 from bighand_capture.cli.main import main
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
-from bighand_capture.service.control import ControlClient
+from bighand_capture.control.socket_protocol import ControlClient
 from bighand_capture.service.factory import build_service
 from tests.e2e.conftest import wait_for
 

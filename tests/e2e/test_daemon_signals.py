@@ -12,7 +12,7 @@ import pytest
 
 from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.recover import recover_file
-from bighand_capture.service.control import ControlClient, ControlClientError
+from bighand_capture.control.socket_protocol import ControlClient, ControlClientError
 from tests.e2e.conftest import wait_for
 
 

@@ -9,10 +9,10 @@ from typing import Any
 import pytest
 from rich.console import Console
 
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
-from bighand_capture.service.control import ControlClient
-from bighand_capture.service.dashboard import FULL_VIEW_ROWS, render
+from bighand_capture.control.socket_protocol import ControlClient
+from bighand_capture.dashboard.view import FULL_VIEW_ROWS, render
 from bighand_capture.service.factory import build_service
 from tests.e2e.conftest import wait_for
 

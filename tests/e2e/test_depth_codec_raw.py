@@ -10,7 +10,7 @@ from bighand_capture.recording import schemas as S
 from bighand_capture.recording.codecs import CODECS, decode_depth
 from bighand_capture.recording.reader import RecordingReader
 from bighand_capture.service.config import DEPTH_CODECS
-from bighand_capture.service.control import ControlClient
+from bighand_capture.control.socket_protocol import ControlClient
 from tests.e2e.conftest import DEMO, demo_config_text
 from tests.e2e.test_service import play_to_end, start
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 
 from bighand_capture.recording.inspection import inspect_recording
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
 from bighand_capture.service.factory import build_service
-from bighand_capture.service.hardware import HardwareTrackerSource
-from bighand_capture.service.mock import MockWorld
+from bighand_capture.devices.hardware import HardwareTrackerSource
+from bighand_capture.devices.mock import MockWorld
 from bighand_capture.service.replay import replay_recording
 from drivers.trakstar.emulator.pty_link import PtyLink
 from drivers.trakstar.emulator.system import EmulatedSystem

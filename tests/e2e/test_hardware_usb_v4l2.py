@@ -2,7 +2,7 @@
 transport (the pyusb backend is the emulated one, the lowest layer) and the real V4L2 depth reader on the
 fake uvcvideo system-call layer. Records while the devices stream, stops, inspects the file and replays it
 from its raw channels: bit for bit (the recorded raw stream is self-describing, see
-``bighand_capture.service.hardware.HardwareTrackerSource``).
+``bighand_capture.devices.hardware.HardwareTrackerSource``).
 
 Pacing: the emulated units run on the real clock (``RealClock``) and the fake camera serves a frame per
 frame period of real time (``PacedFakeV4L2``), so tracker and depth host times are on one clock, as on a
@@ -22,10 +22,10 @@ import pytest
 
 from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.reader import RecordingReader
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
 from bighand_capture.service.factory import build_service
-from bighand_capture.service.hardware import HardwareTrackerSource
+from bighand_capture.devices.hardware import HardwareTrackerSource
 from bighand_capture.service.replay import replay_recording
 from drivers.depth.fake_v4l2 import FakeCamera, FakeFrame, FakeV4L2
 from drivers.trakstar.decoder import RecordDecoder, encode_record
@@ -272,7 +272,7 @@ def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_
     from bighand_capture.calibration.file import load_calibration
     from bighand_capture.hand.shape import load_hand_shape
     from bighand_capture.recording.reader import DepthEvent, TrackerRead
-    from bighand_capture.service.devices import TrackerChunk
+    from bighand_capture.devices.sources import TrackerChunk
     from bighand_capture.service.merge import ArrivalMerger
     from bighand_capture.service.sessions import SessionInfo
     from tests.e2e.conftest import DEMO

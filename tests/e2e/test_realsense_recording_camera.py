@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import drivers.depth.realsense as rsmod
-from bighand_capture.service.checks import check_devices
+from bighand_capture.checks.startup import check_devices
 from bighand_capture.service.config import ConfigError, load_config
-from bighand_capture.service.devices import EndOfSession
-from bighand_capture.service.hardware import HardwareDepthSource
+from bighand_capture.devices.sources import EndOfSession
+from bighand_capture.devices.hardware import HardwareDepthSource
 from tests.depth.conftest import D435_BAG, needs_rs
 
 pytestmark = needs_rs

@@ -11,7 +11,7 @@ import pytest
 
 from bighand_capture.cli.run import load_model_files
 from bighand_capture.recording.reader import RecordingReader
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
 from bighand_capture.service.factory import build_service
 from tests.e2e.conftest import DEMO, wait_for

@@ -14,9 +14,9 @@ import pytest
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.reader import RecordingReader
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
-from bighand_capture.service.control import ControlClient
+from bighand_capture.control.socket_protocol import ControlClient
 from bighand_capture.service.factory import Built, build_service
 from bighand_capture.service.replay import replay_recording
 from drivers.trakstar.types import SensorFlags

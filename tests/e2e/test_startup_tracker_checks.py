@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from bighand_capture.service.checks import StartupError, run_checks
+from bighand_capture.checks.startup import StartupError, run_checks
 from bighand_capture.service.config import load_config
 from drivers.trakstar.emulator.system import EmulatedSystem
 from drivers.trakstar.emulator.usb_backend import (
@@ -119,8 +119,8 @@ def test_a_second_service_is_refused_before_any_device_is_opened(make_config, tm
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     """A live service on the socket: the checks stop at once, naming it, without opening (and so disturbing)
     the tracker units and camera that service is using."""
-    from bighand_capture.service import checks
-    from bighand_capture.service.control import ControlServer
+    from bighand_capture.checks import startup as checks
+    from bighand_capture.control.socket_protocol import ControlServer
 
     config = load_config(make_config())
     opened: list[str] = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 from pathlib import Path
 
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
 from bighand_capture.service.factory import build_service
 from bighand_capture.service.sdnotify import SdNotifier

@@ -10,7 +10,7 @@ import pytest
 
 from bighand_capture.cli.main import main
 from bighand_capture.recording.inspection import inspect_recording
-from bighand_capture.service.control import ControlError
+from bighand_capture.control.socket_protocol import ControlError
 from tests.e2e.conftest import wait_for
 from tests.e2e.test_service import play_to_end, start
 

@@ -27,7 +27,7 @@ from bighand_capture.live.server import TOPICS, LiveUnavailable  # noqa: E402
 from bighand_capture.recording import schemas as S  # noqa: E402
 from bighand_capture.recording.codecs import decode_depth  # noqa: E402
 from bighand_capture.recording.reader import RecordingReader  # noqa: E402
-from bighand_capture.service.checks import run_checks  # noqa: E402
+from bighand_capture.checks.startup import run_checks  # noqa: E402
 from bighand_capture.service.config import load_config  # noqa: E402
 from bighand_capture.service.factory import Built, build_service  # noqa: E402
 from tests.e2e.conftest import DEMO, demo_config_text, wait_for  # noqa: E402

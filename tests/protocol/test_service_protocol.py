@@ -16,13 +16,13 @@ from bighand_capture.protocol.coverage import SubjectCoverage, coverage_path
 from bighand_capture.protocol.rebuild import add_recording
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.reader import RecordingReader
-from bighand_capture.service.checks import run_checks
+from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
-from bighand_capture.service.control import ControlClient, ControlClientError
+from bighand_capture.control.socket_protocol import ControlClient, ControlClientError
 from bighand_capture.service.factory import Built, build_service
-from bighand_capture.service.demo_session import EXTREMAL_SEQUENCE, FIXTURE_SPEC
+from bighand_capture.sim.demo_session import EXTREMAL_SEQUENCE, FIXTURE_SPEC
 from bighand_capture.cli.main import main
-from bighand_capture.service.dashboard import render
+from bighand_capture.dashboard.view import render
 from tests.e2e.conftest import demo_config_text, wait_for
 
 
@@ -78,7 +78,7 @@ def test_live_coverage_markers_persistence_and_restart(services, capsys) -> None
     live, stopped = _take(built, "take1")
     printed = capsys.readouterr().out.splitlines()
     assert printed[0] == live["next"]["prompt"] and printed[1].startswith(f"s01: pairs {live['pairs_done']}/496")
-    # the demo session scripts these extremal-pose transitions (service/demo_session.py)
+    # the demo session scripts these extremal-pose transitions (sim/demo_session.py)
     scripted = list(zip(EXTREMAL_SEQUENCE[:-1], EXTREMAL_SEQUENCE[1:], strict=True))
     path = Path(stopped["files"][0])
     markers = [json.loads(m.text) for _, _, m, _ in RecordingReader(path).iter_messages([S.TOPIC_MARKERS])

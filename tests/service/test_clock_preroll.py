@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from bighand_capture.recording import schemas as S
-from bighand_capture.service.demo_fixture import demo_calibration
-from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, generate
-from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.sim.demo_fixture import demo_calibration
+from bighand_capture.sim.demo_session import SENSOR_PORTS, DemoSpec, generate
+from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.processing import FrameProcessor, FrameResult, ProcessorSettings, SampleBatch
 from bighand_capture.timing.preroll import CAMERA_STREAM, ClockLog, ClockPreroll
 from tests.service.test_processing import feed, merged_items

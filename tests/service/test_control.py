@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from bighand_capture.service.control import (
+from bighand_capture.control.socket_protocol import (
     MAX_LINE_BYTES,
     ControlClient,
     ControlClientError,
@@ -258,7 +258,7 @@ def test_every_command_but_the_status_is_logged_with_its_sender(server: ControlS
     """SO_PEERCRED of the connection names who sent it (issue 13: two users on one machine)."""
     import logging
 
-    caplog.set_level(logging.INFO, logger="bighand_capture.service.control")
+    caplog.set_level(logging.INFO, logger="bighand_capture.control.socket_protocol")
     with ControlClient(server.path) as c:
         c.call("echo", x=1)
         c.send_raw(b'{"cmd":"status"}')  # (this handler does not know it: answered with an error, not logged)

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-MAX_CONNECTIONS = 64  # bighand_capture.service.control.MAX_CONNECTIONS (32 before issue 14)
+MAX_CONNECTIONS = 64  # bighand_capture.control.socket_protocol.MAX_CONNECTIONS (32 before issue 14)
 MAX_REQUESTS_PER_TURN = 8
 
-from bighand_capture.service.control import ControlClient, ControlServer
+from bighand_capture.control.socket_protocol import ControlClient, ControlServer
 from bighand_capture.sim.faults import GatedHandler, connect_burst
 
 
@@ -168,7 +168,7 @@ def test_unfinished_request_line_times_out_with_an_error(server: ControlServer, 
 )
 def test_hostile_json_is_a_bad_request_without_a_traceback(server: ControlServer, line: bytes, code: str,
                                                            caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.DEBUG, logger="bighand_capture.service.control"):
+    with caplog.at_level(logging.DEBUG, logger="bighand_capture.control.socket_protocol"):
         with ControlClient(server.path) as c:
             r = c.send_raw(line)
             assert r["ok"] is False and r["error"]["code"] == code, r

@@ -6,7 +6,7 @@ import io
 
 from rich.console import Console
 
-from bighand_capture.service.dashboard import render
+from bighand_capture.dashboard.view import render
 
 
 def _header(timing: dict) -> str:

@@ -25,7 +25,7 @@ def test_two_users_get_two_sockets_and_two_recording_directories(tmp_path: Path,
 
 
 def test_the_generator_writes_the_same_paths() -> None:
-    from bighand_capture.service import demo_fixture
+    from bighand_capture.sim import demo_fixture as demo_fixture
 
     for line in DEMO_CONFIG.read_text().splitlines():
         if line.startswith(("socket =", "directory =")):

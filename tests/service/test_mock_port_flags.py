@@ -7,12 +7,12 @@ from pathlib import Path
 import pytest
 
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
-from bighand_capture.service.devices import (
+from bighand_capture.devices.sources import (
     DeviceDisconnected,
     EndOfSession,
     TrackerChunk,
 )
-from bighand_capture.service.mock import MockTrackerSource, MockWorld
+from bighand_capture.devices.mock import MockTrackerSource, MockWorld
 from drivers.trakstar.decoder import encode_record
 from drivers.trakstar.types import RecordFormat, SensorFlags
 
@@ -148,7 +148,7 @@ def test_each_loop_starts_without_the_recorded_flags(tmp_path: Path) -> None:
 def test_a_flagged_port_the_config_does_not_stream_is_a_clear_error(session: Path) -> None:
     """The recording flags port 1; a configuration streaming only port 0 of the unit cannot play it
     truthfully: the reader fails naming the port, instead of dropping the flag."""
-    from bighand_capture.service.devices import DeviceError
+    from bighand_capture.devices.sources import DeviceError
 
     world = MockWorld(session, pace="fast")
     src = world.tracker(0, FMT, (0,), expected_hz=1000.0)

@@ -9,9 +9,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from bighand_capture.service.demo_fixture import demo_calibration
-from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, generate
-from bighand_capture.service.devices import TrackerChunk
+from bighand_capture.sim.demo_fixture import demo_calibration
+from bighand_capture.sim.demo_session import SENSOR_PORTS, DemoSpec, generate
+from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.pipeline import Pipeline
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.sessions import SessionInfo

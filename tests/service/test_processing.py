@@ -8,9 +8,9 @@ import threading
 import numpy as np
 import pytest
 
-from bighand_capture.service.demo_fixture import demo_calibration
-from bighand_capture.service.demo_session import SENSOR_PORTS, DemoSpec, generate
-from bighand_capture.service.devices import DepthSource, EndOfSession, TrackerChunk
+from bighand_capture.sim.demo_fixture import demo_calibration
+from bighand_capture.sim.demo_session import SENSOR_PORTS, DemoSpec, generate
+from bighand_capture.devices.sources import DepthSource, EndOfSession, TrackerChunk
 from bighand_capture.service.merge import ArrivalMerger
 from bighand_capture.service.pipeline import Pipeline
 from bighand_capture.service.processing import FrameProcessor, FrameResult, ProcessorSettings

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from bighand_capture.service.config import load_config
-from bighand_capture.service.control import ControlServer
+from bighand_capture.control.socket_protocol import ControlServer
 from bighand_capture.service.daemon import Service
 
 DEMO = Path(__file__).resolve().parents[2] / "fixtures" / "demo"

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bighand_capture.service.demo_fixture import demo_calibration
-from bighand_capture.service.demo_session import DemoSpec, generate
+from bighand_capture.sim.demo_fixture import demo_calibration
+from bighand_capture.sim.demo_session import DemoSpec, generate
 from bighand_capture.sim.lock import CONDITIONS, PREROLL_SPAN_NS, REPLUG_AT_S, REPLUG_OUTAGE_S, SOURCES, run_scenario
 
 FIGURE_US = 20.0

@@ -390,7 +390,7 @@ def test_the_periodic_health_check_reads_only_the_error_code_while_healthy() -> 
 
 def test_the_service_turns_the_periodic_health_check_on(tmp_path) -> None:
     from bighand_capture.service.config import load_config
-    from bighand_capture.service.hardware import HardwareTrackerSource
+    from bighand_capture.devices.hardware import HardwareTrackerSource
     from tests.e2e.conftest import demo_config_text
 
     text = demo_config_text(tmp_path).replace('mode = "mock"', 'mode = "real"')

@@ -45,7 +45,7 @@ from bighand_capture.recording.reader import (
     TrackerPortFlagsChange,
     TrackerRead,
 )
-from bighand_capture.service.devices import (
+from bighand_capture.devices.sources import (
     DepthSource,
     DeviceDisconnected,
     DeviceError,

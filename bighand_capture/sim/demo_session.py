@@ -14,7 +14,7 @@ What it makes, and from what (so the demo exercises every stage on data with a k
 - raw tracker bytes: each unit's reports encoded with the driver's own record encoder
   (``drivers.trakstar.decoder.encode_record``, group mode, POSITION/QUATERNION) and cut into the reads
   the simulation delivered, a few single records lost on the wire (the decoder counts them);
-- depth frames rendered from the same hand (``service.render``: capsules, noise, invalid pixels) with
+- depth frames rendered from the same hand (``sim.render``: capsules, noise, invalid pixels) with
   device timestamps on the camera's own clock;
 - the truth: joints in camera mm at each frame's true exposure time, kept in ``truth.npz`` so the demo
   can state the annotation error;
@@ -24,7 +24,7 @@ What it makes, and from what (so the demo exercises every stage on data with a k
   clocks' warm-up carries it. Mock devices playing the session start the clocks from it, so the demo and
   ``run`` on the fixture are locked from their first frame (a cold start is ``demo --cold``).
 
-``python -m bighand_capture.service.demo_session --out fixtures/demo`` rewrites the fixture (4 s);
+``python -m bighand_capture.sim.demo_session --out fixtures/demo`` rewrites the fixture (4 s);
 ``--duration-s 600 --out /tmp/soak`` makes a long session for benchmarks and soaks.
 """
 
@@ -45,7 +45,7 @@ from bighand_capture.hand.kinematics import forward_kinematics, shape_frames
 from bighand_capture.hand.names import N_DOF
 from bighand_capture.hand.shape import HandMeasurements, HandShape, measurements_template, shape_from_measurements
 from bighand_capture.calibration.intrinsics import PRESETS, Intrinsics
-from bighand_capture.service.render import SensorModel, render_frame
+from bighand_capture.sim.render import SensorModel, render_frame
 from bighand_capture.sim.streams import JITTER_MODELS, CameraStream, SimConfig, SimStreams, UnitStream, simulate
 from bighand_capture.timing.preroll import CAMERA_STREAM, ClockPreroll
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
@@ -345,7 +345,7 @@ def _main() -> None:  # pragma: no cover - thin CLI; the writer part is in write
     args = p.parse_args()
     from dataclasses import replace
 
-    from bighand_capture.service.demo_fixture import write_demo_fixture
+    from bighand_capture.sim.demo_fixture import write_demo_fixture
 
     summary = write_demo_fixture(args.out, replace(FIXTURE_SPEC, duration_s=args.duration_s, seed=args.seed,
                                                    preroll_s=args.preroll_s))

@@ -18,7 +18,7 @@ from typing import Any
 from bighand_capture.calibration.file import Calibration, load_calibration
 from bighand_capture.hand.shape import HandShape, load_hand_shape
 from bighand_capture.service.config import Config
-from bighand_capture.service.peercred import PeerCredentials, peer_credentials
+from bighand_capture.control.peercred import PeerCredentials, peer_credentials
 
 
 class StartupError(RuntimeError):
@@ -216,7 +216,7 @@ def check_tracker_connects(config: Config, *, usb_backend: Any = None, timeout_s
     unit answering behind it; the service would then retry for ever with backoff. ``Tracker.wait_connected``
     bounds the wait and the unit's last error says what went wrong.
     """
-    from bighand_capture.service.hardware import unit_specs
+    from bighand_capture.devices.hardware import unit_specs
     from drivers.trakstar.tracker import Tracker, TrackerOptions
     from drivers.trakstar.types import RecordFormat
 

@@ -55,7 +55,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bighand_capture.service.peercred import PeerCredentials, peer_credentials
+from bighand_capture.control.peercred import PeerCredentials, peer_credentials
 
 log = logging.getLogger(__name__)
 

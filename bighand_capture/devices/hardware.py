@@ -23,7 +23,7 @@ import threading
 from typing import TYPE_CHECKING, Any
 
 from bighand_capture.service.config import Config
-from bighand_capture.service.devices import (
+from bighand_capture.devices.sources import (
     DepthSource,
     DeviceDisconnected,
     DeviceError,
@@ -99,7 +99,7 @@ class HardwareTrackerSource(TrackerSource):
         from bighand_capture.service.factory import unit_ports
         from drivers.trakstar.decoder import RecordDecoder
 
-        from bighand_capture.service.conventions import pinned_conventions
+        from bighand_capture.devices.conventions import pinned_conventions
         from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
 
         q, m = pinned_conventions(self.config)  # "auto": the driver's self-test settles it at the first read
@@ -327,7 +327,7 @@ class HardwareTrackerSource(TrackerSource):
 
 def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) -> list[Any]:
     """The driver's ``UnitSpec`` of every configured unit (``usb_backend``: see HardwareTrackerSource)."""
-    from bighand_capture.service.conventions import pinned_conventions
+    from bighand_capture.devices.conventions import pinned_conventions
     from drivers.trakstar.serial_transport import SerialTransport, bytes_per_s
     from drivers.trakstar.tracker import UnitSpec
     from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION

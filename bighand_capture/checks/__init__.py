@@ -1,0 +1,1 @@
+"""Start-up checks that find what would make a capture day fail before the service reports ready."""

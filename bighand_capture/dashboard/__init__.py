@@ -1,0 +1,1 @@
+"""The operator's dashboard: a status snapshot rendered for the terminal."""
