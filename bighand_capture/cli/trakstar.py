@@ -323,6 +323,9 @@ def _add_emulate(sub: argparse._SubParsersAction) -> None:
                    help="the status word's layout: the Flock guide's bits, or always 0x0000")
     g.add_argument("--transmitter-off", action="store_true",
                    help="the transmitter stays off until NEXT TRANSMITTER 0x30 0x00")
+    g.add_argument("--cycle-on-stream", choices=("continuous", "restart"), default="continuous",
+                   help="the measurement cycle runs on through a stream stop (default), or restarts at each "
+                        "STREAM (the service's clock then cannot bridge a health probe's gap)")
     p.set_defaults(func=cmd_emulate)
 
 
@@ -337,6 +340,7 @@ def behaviour_from_args(args: argparse.Namespace):  # -> DeviceBehaviour
         records_per_cycle=args.records_per_cycle,
         status_word=args.status_word,
         transmitter_on_at_power_on=not args.transmitter_off,
+        cycle_on_stream=args.cycle_on_stream,
     )
 
 

@@ -33,6 +33,7 @@ from bighand_capture.devices.sources import (
     TrackerSource,
 )
 from drivers.depth.frame import DepthFrame
+from drivers.trakstar.commands import leaves_measurement_running
 from drivers.trakstar.types import RecordFormat, SensorFlags
 
 if TYPE_CHECKING:
@@ -91,6 +92,7 @@ class HardwareTrackerSource(TrackerSource):
         # per unit: the driver flags applied to the decoder (every port; none kept: all NONE, as a fresh decoder)
         self._health: dict[int, dict[int, SensorFlags]] = {}
         self._settled: set[int] = set()  # units whose decoder reads the conventions the driver found
+        self._output_only: dict[int, bool] = {}  # per unit: only output/read commands since its last record
         self.max_pending_reads = 100_000  # per unit, ~70 s of USB reads at 1440/s; beyond: dropped, counted
         self.reads_dropped = 0
         self._make_decoders()
@@ -179,6 +181,8 @@ class HardwareTrackerSource(TrackerSource):
                         quaternion_convention=conventions[0], matrix_convention=conventions[1])
         changed = self._apply_health(unit, dec)
         restarted = bool(sent) and dec.records > 0 and any(cmd == STREAM_COMMAND for _, cmd in sent)
+        output_only = self._output_only.get(unit, True) and all(leaves_measurement_running(c) for _, c in sent)
+        resumed = restarted and output_only
         if restarted:
             # the driver started a new stream (a reconnect, a health probe's restart): the unit's report
             # counter restarted, so the decoder does too (the clock starts a new segment, not 0.5 s of
@@ -195,8 +199,11 @@ class HardwareTrackerSource(TrackerSource):
             data = carry + data
             self._carry[unit] = b""
         records = dec.feed(data, host_ns)
+        # whether every command since the unit's last record left it measuring: records start the span anew
+        self._output_only[unit] = True if records else output_only
         self._tails[unit] = (before + data)[-2 * dec.record_size:]
-        return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed, stream_restarted=restarted)
+        return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed, stream_restarted=restarted,
+                            stream_resumed=resumed)
 
     def _apply_health(self, unit: int, dec: RecordDecoder) -> dict[int, SensorFlags] | None:
         """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on.

@@ -55,6 +55,9 @@ class TrackerChunk:
     # restarted before it (counter 0, first report AFTER_RECONNECT); recorded with the port flags, so replay
     # restarts its decoder at the same read
     stream_restarted: bool = False
+    # with stream_restarted: only commands that leave the unit measuring were sent since its last record (a
+    # health probe's stop, examine, stream): the clock bridges the gap instead of starting a new segment
+    stream_resumed: bool = False
 
 
 class DeviceSource(abc.ABC):

@@ -532,6 +532,7 @@ class TrackerPortFlagsChange:
     before_read_ns: int
     flags: dict[int, int]
     stream_restarted: bool = False  # the read starts a new stream: restart the decoder (RecordDecoder.restart_stream)
+    stream_resumed: bool = False  # and that stream continues the unit's measurement cycle (TrackerClock.expect_resumed_stream)
 
 
 def port_flags_change(msg: Any, path: Path | str, topic: str) -> TrackerPortFlagsChange:
@@ -543,7 +544,7 @@ def port_flags_change(msg: Any, path: Path | str, topic: str) -> TrackerPortFlag
             f"before read {msg.before_read_ns})"
         )
     return TrackerPortFlagsChange(msg.unit, msg.before_read_ns, {int(p): int(f) for p, f in zip(msg.port, msg.flags)},
-                                  bool(msg.stream_restarted))
+                                  bool(msg.stream_restarted), bool(msg.stream_restarted and msg.stream_resumed))
 
 
 @dataclass(slots=True)

@@ -493,14 +493,17 @@ class RecordingWriter:
         return self._put("command", (unit, bytes(data), int(sent_ns), text))
 
     def put_tracker_port_flags(
-        self, unit: int, before_read_ns: int, port_flags: Sequence[tuple[int, int]], stream_restarted: bool = False
+        self, unit: int, before_read_ns: int, port_flags: Sequence[tuple[int, int]], stream_restarted: bool = False,
+        stream_resumed: bool = False,
     ) -> bool:
         """The health flags put on a tracker unit's records from its read arriving at ``before_read_ns``
         on: ``(port, SensorFlags bits)`` of every port of the unit (put before that read); with
-        ``stream_restarted``, that read is the first of a new stream (the decoder restarted before it)."""
+        ``stream_restarted``, that read is the first of a new stream (the decoder restarted before it), and
+        with ``stream_resumed`` too, of one that continues the unit's measurement cycle."""
         return self._put(
             "port_flags",
-            (int(unit), int(before_read_ns), tuple((int(p), int(f)) for p, f in port_flags), bool(stream_restarted)),
+            (int(unit), int(before_read_ns), tuple((int(p), int(f)) for p, f in port_flags), bool(stream_restarted),
+             bool(stream_resumed)),
         )
 
     def put_tracker_records(
@@ -897,11 +900,13 @@ class RecordingWriter:
         )
 
     def _on_port_flags(
-        self, unit: int, before_read_ns: int, port_flags: tuple[tuple[int, int], ...], stream_restarted: bool = False
+        self, unit: int, before_read_ns: int, port_flags: tuple[tuple[int, int], ...], stream_restarted: bool = False,
+        stream_resumed: bool = False,
     ) -> None:
         self._maybe_rotate(before_read_ns)  # in the file of the read it precedes
         self._last_capture_ns = before_read_ns
-        msg = proto.TrackerPortFlags(unit=unit, before_read_ns=before_read_ns, stream_restarted=stream_restarted)
+        msg = proto.TrackerPortFlags(unit=unit, before_read_ns=before_read_ns, stream_restarted=stream_restarted,
+                                     stream_resumed=stream_resumed)
         msg.port.extend(p for p, _ in port_flags)
         msg.flags.extend(f for _, f in port_flags)
         self._add(

@@ -102,9 +102,9 @@ class TrackerConfig:
     selftest: bool = True  # run the first-contact self-test on each real unit at start and replug
     selftest_stream_s: float = 2.0
     # how often a streaming unit's error code is read (saturation, lost sensor: the records carry no health
-    # bits); each check stops the stream for a gap (bench/health_probe.py) after which the unit's clock
-    # starts a new segment (docs/HARDWARE.md). 0 = never, the default
-    health_check_interval_s: float = 0.0
+    # bits); each check stops the stream for a ~31 ms gap (bench/health_probe.py), which the unit's clock
+    # bridges when the unit kept measuring (docs/HARDWARE.md "Health while streaming"). 0 = never
+    health_check_interval_s: float = 60.0
 
     @property
     def records_per_s(self) -> float:
@@ -411,7 +411,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         matrix_convention=tr.string("matrix_convention", "auto", choices=MATRIX_CONVENTIONS),
         selftest=tr.boolean("selftest", True),
         selftest_stream_s=tr.number("selftest_stream_s", 2.0, minimum=0.2, maximum=30.0),
-        health_check_interval_s=tr.number("health_check_interval_s", 0.0, minimum=0.0, maximum=3600.0),
+        health_check_interval_s=tr.number("health_check_interval_s", 60.0, minimum=0.0, maximum=3600.0),
     )
     tr.finish()
 

@@ -34,7 +34,7 @@ from bighand_capture.sync import NO_GAP, SyncResult, Synchroniser, SyncStatus
 from bighand_capture.timing import CameraClock, CycleClock, report_period_ns
 from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS
 from bighand_capture.timing.tracker_clock import TRACKER_WARMUP_NS
-from bighand_capture.timing.preroll import CAMERA_STREAM, PREROLL_SPAN_NS, ClockLog, ClockPreroll
+from bighand_capture.timing.preroll import CAMERA_STREAM, PREROLL_SPAN_NS, ClockLog, ClockPreroll, resumed_mark, resumed_unit
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 from drivers.trakstar.types import UNHEALTHY_FLAGS, SensorFlags, TrackerRecord
 
@@ -241,7 +241,8 @@ class FrameProcessor:
         """
         if not len(preroll):
             return
-        unknown = sorted(set(preroll.stream.tolist()) - set(self.clock.clocks) - {CAMERA_STREAM})
+        units = {resumed_unit(s) if s <= -2 else s for s in set(preroll.stream.tolist())}
+        unknown = sorted(units - set(self.clock.clocks) - {CAMERA_STREAM})
         if unknown:
             raise ValueError(f"clock pre-roll has observations of tracker unit(s) {unknown}; "
                              f"this configuration has units {sorted(self.clock.clocks)}")
@@ -253,6 +254,8 @@ class FrameProcessor:
             if stream == CAMERA_STREAM:
                 assert cam is not None  # ClockPreroll guarantees a domain with camera observations
                 cam.observe(value, host)
+            elif stream <= -2:
+                self.clock.clocks[-2 - stream].expect_resumed_stream()
             else:
                 observe(stream, value, host)
             log.add(stream, value, host)
@@ -308,6 +311,9 @@ class FrameProcessor:
         if chunk.host_ns > self.now_ns:
             self.now_ns = chunk.host_ns
         out: list[Any] = []
+        if chunk.stream_resumed:  # a health probe's restart: the unit kept measuring, its clock bridges the gap
+            self.clock.clocks[chunk.unit].expect_resumed_stream()
+            self.clock_log.add(resumed_mark(chunk.unit), 0, chunk.host_ns)
         if recs:
             caps: list[int] = []
             last_counter: int | None = None
@@ -560,6 +566,7 @@ class FrameProcessor:
             streams.append({"name": f"tracker{unit}", "locked": st.locked, "drift_ppm": st.drift_ppm,
                             "uncertainty_us": st.uncertainty_ns / 1000.0, "segments": st.segments,
                             "lost": c.lost_records, "resets": c.resets,
+                            "bridges": c.bridges, "bridges_refused": c.bridges_refused,
                             "warmup_remaining_s": c.warmup_remaining_ns / 1e9})
         if self.camera_clock is not None:
             st = self.camera_clock.status()

@@ -118,18 +118,19 @@ class SessionRecorder:
         if flags is None and chunk.stream_restarted:
             raise ValueError("a chunk that restarts the stream carries its unit's port flags (all ports)")
         if flags is not None:  # refused: counted like a lost read (the replay of the unit would differ)
-            ok = self.put_tracker_port_flags(chunk.unit, chunk.host_ns, flags, chunk.stream_restarted)
+            ok = self.put_tracker_port_flags(chunk.unit, chunk.host_ns, flags, chunk.stream_restarted,
+                                             chunk.stream_resumed)
         if not chunk.data:
             return ok
         return self._count(self.writer.put_tracker_raw(chunk.unit, chunk.data, chunk.host_ns, "usb")) and ok
 
     def put_tracker_port_flags(self, unit: int, before_read_ns: int, port_flags: dict[int, int],
-                               stream_restarted: bool = False) -> bool:
+                               stream_restarted: bool = False, stream_resumed: bool = False) -> bool:
         """The health flags (per port, all ports of ``unit``) its records carry from the read arriving at
-        ``before_read_ns`` on (/tracker/unitN/port_flags), and whether that read starts a new stream: what
-        replay needs to decode them the same."""
+        ``before_read_ns`` on (/tracker/unitN/port_flags), and whether that read starts a new stream (and
+        resumes the unit's measurement cycle): what replay needs to decode and time them the same."""
         return self._count(self.writer.put_tracker_port_flags(unit, before_read_ns, list(port_flags.items()),
-                                                              stream_restarted))
+                                                              stream_restarted, stream_resumed))
 
     def put_depth(self, frame: DepthFrame) -> bool:
         return self._count(self.writer.put_depth(frame))

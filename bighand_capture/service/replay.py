@@ -316,6 +316,7 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
     decoders = {u: RecordDecoder(fmt, unit=u, group_mode=True, ports=unit_ports(cfg, u),
                                  quaternion_convention=conventions[u][0], matrix_convention=conventions[u][1])
                 for u in range(n_units)}
+    resumed: dict[int, bool] = {}  # per unit: its next read starts a resumed stream (port flags said so)
     writer = _PassthroughWriter(
         WriterConfig(path=out, chunk_compression=compression, min_free_bytes=0, queue_max_items=1 << 20),
         _output_session(reader, inp, cfg, config_path=config, sync_mode=settings.sync_mode, hand=hand,
@@ -382,13 +383,15 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                     raise ReplayError(f"{inp}: unit {change.unit} port flags: {exc}") from None
                 if change.stream_restarted:  # the unit started a new stream at this read, as live
                     decoders[change.unit].restart_stream()
+                    resumed[change.unit] = change.stream_resumed
                 continue
             if kind == "read":
                 _, unit, t, data, _transport = ev
                 if unit not in decoders:
                     raise ReplayError(f"raw channel of unit {unit} but the config has {n_units} unit(s)")
                 reads += 1
-                ready = merger.push(unit, t, TrackerChunk(unit, t, data, decoders[unit].feed(data, t)))
+                ready = merger.push(unit, t, TrackerChunk(unit, t, data, decoders[unit].feed(data, t),
+                                                          stream_resumed=resumed.pop(unit, False)))
             else:
                 frame = _frame_from_meta(ev[1])
                 t = frame.host_ns

@@ -20,10 +20,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CAMERA_STREAM", "PREROLL_MARGIN_NS", "PREROLL_SPAN_NS", "ClockLog", "ClockPreroll", "preroll_span_ns"]
+__all__ = ["CAMERA_STREAM", "PREROLL_MARGIN_NS", "PREROLL_SPAN_NS", "ClockLog", "ClockPreroll", "preroll_span_ns",
+           "resumed_mark", "resumed_unit"]
 
 #: ``stream`` value of camera observations (tracker observations carry their unit index, >= 0)
 CAMERA_STREAM = -1
+
+
+def resumed_mark(unit: int) -> int:
+    """``stream`` value of a mark: unit ``unit``'s next observation starts a resumed stream (its clock
+    bridges the gap, TrackerClock.expect_resumed_stream); the mark's value is 0."""
+    return -2 - int(unit)
+
+
+def resumed_unit(stream: int) -> int | None:
+    """The unit a ``stream`` value marks as resumed, or None for an observation."""
+    return -2 - stream if stream <= -2 else None
 #: default span of the pre-roll: the camera warm-up (25 s) plus margin
 PREROLL_SPAN_NS = 30_000_000_000
 #: how much longer than the camera warm-up a pre-roll spans (the margin of the default)
@@ -40,8 +52,9 @@ def preroll_span_ns(camera_warmup_ns: int) -> int:
 class ClockPreroll:
     """Clock observations in the order the clock models were fed them.
 
-    ``stream`` (n,) int64: tracker unit index, or :data:`CAMERA_STREAM`; ``value`` (n,) int64: the
-    unit's report counter, or the camera's device time (ns); ``host_ns`` (n,) int64 arrival time;
+    ``stream`` (n,) int64: tracker unit index, :data:`CAMERA_STREAM`, or a :func:`resumed_mark` (the
+    unit's next observation starts a resumed stream); ``value`` (n,) int64: the unit's report counter,
+    the camera's device time (ns), or 0 for a mark; ``host_ns`` (n,) int64 arrival time;
     ``camera_domain``: the camera clock's timestamp domain (drivers.depth.frame.TimestampDomain
     value), '' when there is no camera observation.
     """
@@ -60,8 +73,10 @@ class ClockPreroll:
             )
         if n and bool((self.stream == CAMERA_STREAM).any()) and not self.camera_domain:
             raise ValueError("ClockPreroll: camera observations need camera_domain")
-        if n and int(self.stream.min()) < CAMERA_STREAM:
-            raise ValueError(f"ClockPreroll: stream {int(self.stream.min())} is neither a unit (>= 0) nor the camera (-1)")
+        bad = self.stream[(self.stream <= -2) & (self.value != 0)] if n else self.stream[:0]
+        if len(bad):
+            raise ValueError(f"ClockPreroll: the resumed-stream mark of unit {-2 - int(bad[0])} has a value "
+                             "other than 0")
 
     def __len__(self) -> int:
         return len(self.stream)
@@ -81,9 +96,9 @@ class ClockPreroll:
         boundary is then found from arrival times, as anywhere in a stream).
         """
         value = self.value.copy()
-        for unit in np.unique(self.stream[self.stream != CAMERA_STREAM]).tolist():
+        for unit in np.unique(self.stream[self.stream >= 0]).tolist():
             m = self.stream == unit
-            value[m] -= int(value[m].max()) + 1
+            value[m] -= int(value[m][-1]) + 1  # the newest (a restart in the pre-roll puts the largest earlier)
         return ClockPreroll(self.stream, value, self.host_ns, self.camera_domain)
 
     @classmethod

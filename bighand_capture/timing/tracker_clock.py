@@ -25,12 +25,14 @@ reports timing-locked; a recording's pre-roll (timing/preroll.py) carries the wa
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from bighand_capture.timing.lower_bound import ClockStatus, LeastSquaresLine, LowerBoundLine
+from bighand_capture.timing.stream_bridge import StreamBridge, bridge_tolerance_ns
 from drivers.trakstar.types import TrackerRecord
 
 LineFactory = Callable[[], "LowerBoundLine | LeastSquaresLine"]
@@ -132,8 +134,20 @@ class TrackerClock:
         self.lost_records = 0
         self.resets = 0
         self.reordered = 0
+        self._resume_expected = False  # the next record starts a new stream of the same measurement cycle
+        self._bridge: StreamBridge | None = None  # a stream restart being bridged (timing/stream_bridge.py)
+        self._window_minima: deque[float] = deque(maxlen=4)  # the loss watch's last smallest excesses (ns)
+        self.bridges = 0  # stream restarts bridged onto the current segment (no warm-up)
+        self.bridges_refused = 0  # stream restarts whose new stream did not sit on the old floor (a new segment)
+        self.bridged_reports = 0  # reports the unit measured but did not stream while it was stopped
 
     # ------------------------------------------------------------------ core
+    def expect_resumed_stream(self) -> None:
+        """The unit's next record starts a new stream after a stop that left it measuring (a health
+        probe's stop, examine, stream): its counter restarts, and the clock tries to bridge the gap onto
+        the current segment instead of starting a new one (timing/stream_bridge.py)."""
+        self._resume_expected = True
+
     def observe(self, counter: int, host_ns: int) -> int:
         """Feed one record (its unit's report counter, the host ns of the read that delivered it).
 
@@ -143,6 +157,8 @@ class TrackerClock:
         self.records += 1
         if counter == self._last_raw and host_ns == self._last_host:
             return self._last_capture
+        if self._resume_expected or self._bridge is not None:
+            return self._observe_resumed(int(counter), host_ns)
         if self._last_raw is None:
             u = int(counter)
             self._unwrapped = u
@@ -210,6 +226,76 @@ class TrackerClock:
         self._last_capture = cap
         return cap
 
+    def _observe_resumed(self, counter: int, host_ns: int) -> int:
+        """A record of a resumed stream: mapped on the old line, k reports on, until the bridge is decided."""
+        bridge = self._bridge
+        if bridge is None:
+            self._resume_expected = False
+            if self._last_raw is None or not self.line.locked or not self._line_is_lower_bound:
+                return self._restart_segment(counter, host_ns)
+            line, seg_c0, period = self.line, self._seg_c0, self.period_ns
+
+            def floor_host_ns(u: float) -> float:
+                return line.y0_ns + line.predict_offset_ns((u - seg_c0) * period)
+
+            bridge = self._bridge = StreamBridge(self._unwrapped, counter, period, floor_host_ns,
+                                                 tolerance_ns=bridge_tolerance_ns(self._window_minima))
+        j = counter - bridge.first_counter
+        if self.counter_modulus is not None:
+            j %= self.counter_modulus
+        if bridge.held and j <= bridge.held[-1][0]:
+            # the new stream went backwards: not one stream; give up the bridge and start afresh
+            self._finish_bridge(accept=False)
+            return self._restart_segment(counter, host_ns)
+        u = bridge.add(j, host_ns)
+        self._last_raw = counter
+        self._unwrapped = u
+        cap = self._map(u)
+        self._last_host = host_ns
+        self._last_capture = cap
+        if bridge.decidable:
+            self._finish_bridge(accept=bridge.holds())
+        return cap
+
+    def _finish_bridge(self, *, accept: bool) -> None:
+        """Decide the bridge: feed its records to the old segment k reports on, or to a new segment."""
+        bridge = self._bridge
+        assert bridge is not None
+        self._bridge = None
+        held = bridge.held
+        if accept:
+            self.bridges += 1
+            self.bridged_reports += bridge.k - 1
+            u0 = bridge.u_last + bridge.k
+        else:
+            self.bridges_refused += 1
+            self.resets += 1
+            self.line.reset(keep_drift=True)
+            u0 = bridge.u_last + 1  # the new segment's counters: any base will do, it has its own origin
+            self._seg_c0 = u0
+        period, line, seg_c0 = self.period_ns, self.line, self._seg_c0
+        for j, h in held:
+            line.add((u0 + j - seg_c0) * period, h)
+        self._unwrapped = u0 + held[-1][0]
+        self._seen_mask = self._window_mask
+        self._loss_x0 = None
+
+    def _restart_segment(self, counter: int, host_ns: int) -> int:
+        """A new stream that cannot be bridged: a new segment (as a reset), this record its first."""
+        if self._last_raw is not None:
+            self.resets += 1
+            self.line.reset(keep_drift=True)
+            self._unwrapped += 1
+        self._seg_c0 = self._unwrapped
+        self._last_raw = counter
+        self._seen_mask = self._window_mask
+        self._loss_x0 = None
+        self._feed(host_ns)
+        cap = self._map(self._unwrapped)
+        self._last_host = host_ns
+        self._last_capture = cap
+        return cap
+
     def _feed(self, host_ns: int) -> float:
         x = (self._unwrapped - self._seg_c0) * self.period_ns
         return self.line.add(x, host_ns)
@@ -226,6 +312,7 @@ class TrackerClock:
         if x - self._loss_x0 < self.LOSS_WINDOW_NS:
             return
         m = self._loss_min_ns
+        self._window_minima.append(m)
         self._loss_x0 = x
         self._loss_min_ns = float("inf")
         k = round(m / self.period_ns)
@@ -280,13 +367,18 @@ class TrackerClock:
     @property
     def timing_locked(self) -> bool:
         """True when the capture-time figure holds: the line locked and the segment warmed up."""
-        return self.line.locked and self.line.segment_span_ns >= self.warmup_ns
+        return self.line.locked and self.line.segment_span_ns >= self.warmup_ns and self._bridge is None
+
+    @property
+    def bridging(self) -> bool:
+        """A resumed stream's bridge is being decided: its records are mapped provisionally."""
+        return self._bridge is not None
 
     @property
     def segment_key(self) -> tuple[int, int, int]:
-        """Changes whenever the mapping restarts or shifts (re-seed, reset, inferred loss): a record mapped
-        under another key was not mapped by the current segment."""
-        return (self.line.segments, self.resets, self.inferred_losses)
+        """Changes whenever the mapping restarts or shifts (re-seed, reset, inferred loss, bridge): a record
+        mapped under another key was not mapped by the current segment."""
+        return (self.line.segments, self.resets, self.inferred_losses + self.bridges)
 
     def status(self) -> ClockStatus:
         """Offset (capture - device time, ns), drift (ppm), uncertainty (ns), locked (= timing-locked)."""

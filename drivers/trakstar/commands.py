@@ -265,6 +265,23 @@ def stop_stream() -> bytes:
     return b"\x3f"
 
 
+# Commands that read the unit or start/stop its output and leave what it measures, and how often, alone
+# (Flock guide p.100-102: STREAM and POINT "output" records; EXAMINE VALUE reads a parameter; BUTTON READ a
+# byte). Everything else (CHANGE VALUE, formats, RUN/SLEEP, resets, transmitter, hemisphere) may change it.
+_OUTPUT_ONLY = frozenset((Command.STREAM, Command.STOP_STREAM, Command.POINT, Command.EXAMINE_VALUE,
+                          Command.BUTTON_READ))
+
+
+def leaves_measurement_running(command: bytes) -> bool:
+    """True when ``command`` (one command's bytes, with or without its address prefix) only reads the unit
+    or starts or stops its output: a stream started after only such commands continues the measurement
+    cycle the unit was in (what a health probe's stop, examine, stream does)."""
+    if not command:
+        return False
+    i = 1 if ADDRESS_PREFIX_BASE <= command[0] < ADDRESS_PREFIX_BASE + MAX_PORTS else 0
+    return i < len(command) and command[i] in _OUTPUT_ONLY
+
+
 def run() -> bytes:
     """RUN 'F': wake from SLEEP and start measuring."""
     return b"F"

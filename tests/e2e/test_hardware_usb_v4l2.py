@@ -264,7 +264,8 @@ def test_health_flags_of_the_driver_reach_the_records(make_config, tmp_path: Pat
 
 def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_read: int,
                                     flags: dict[int, Any], seconds: float = 3.0,
-                                    restart_before_read: int | None = None) -> Path:
+                                    restart_before_read: int | None = None,
+                                    restart_commands: tuple[bytes, ...] = (b"@",), warm: bool = False) -> Path:
     """The sync thread's work without its threads: the demo session's raw reads are tapped into a
     ``HardwareTrackerSource`` (the driver stand-in flags unit 0's ports from its ``flag_from_read``-th read
     on), decoded there, merged with the depth frames by arrival, annotated, and recorded by the service's
@@ -293,6 +294,13 @@ def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_
             res = processor.add_tracker(it) if isinstance(it, TrackerChunk) else processor.add_depth(it)
             assert rec.put_results(res)
 
+    if warm:  # the session's clock pre-roll, as a recording started after the warm-up carries (replay too)
+        from bighand_capture.recording import schemas as S
+
+        (pre,) = [m for _, _, m, _ in RecordingReader(DEMO / "session.mcap").iter_messages([S.TOPIC_CLOCK_PREROLL])]
+        preroll = S.preroll_from_proto(pre)
+        processor.warm_clocks(preroll)
+        assert rec.put_clock_preroll(int(preroll.host_ns[-1]), preroll)
     first_ns: int | None = None
     unit0_reads = 0
     for ev in RecordingReader(DEMO / "session.mcap").iter_raw():
@@ -306,8 +314,9 @@ def _record_through_hardware_source(config_path: Path, out_dir: Path, flag_from_
             if ev.unit == 0:
                 if unit0_reads == flag_from_read:
                     probed.flags = dict(flags)  # the driver's health probe found the sensor unhealthy
-                if unit0_reads == restart_before_read:
-                    src._tap(0, "out", ev.arrival_ns - 1, b"@")  # the driver started a new stream
+                if unit0_reads == restart_before_read:  # the driver started a new stream after these commands
+                    for k, cmd in enumerate(restart_commands):
+                        src._tap(0, "out", ev.arrival_ns - len(restart_commands) + k, cmd)
                 unit0_reads += 1
             src._tap(ev.unit, "in", ev.arrival_ns, ev.data)
             chunk = src._next_tapped()
@@ -429,3 +438,43 @@ def test_a_stream_restart_is_recorded_flagged_and_replayed_bit_for_bit(make_conf
     out = tmp_path / "replayed.mcap"
     replay_recording(path, out)
     assert _samples(out) == samples and annotations(out) == recorded
+
+
+def _locked_after(path: Path, t_ns: int) -> list[tuple[int, bool]]:
+    """(frame capture ns, timing-locked) of the annotated frames captured after ``t_ns``."""
+    out = []
+    for _, _, m, _ in RecordingReader(path).iter_messages(["/hand/annotation"]):
+        if m.frame_capture_ns > t_ns:
+            out.append((m.frame_capture_ns, not m.timing_unlocked))
+    return out
+
+
+@pytest.mark.parametrize("commands, resumed", [
+    ((b"?", b"O\x10", b"@"), True),  # a quick health probe: stop, expanded error code, stream
+    ((b"?", b"P\x07\x00\x3c", b"@"), False),  # a command that changes the measurement (CHANGE VALUE rate)
+])
+def test_a_health_probe_restart_is_bridged_and_a_reconfigured_one_is_not(make_config, tmp_path: Path,
+                                                                       commands: tuple[bytes, ...],
+                                                                       resumed: bool) -> None:
+    """A restart after only output/read commands keeps the unit's measurement cycle: the recording says
+    so (port flags ``stream_resumed``), the clock bridges the gap (frames unlocked for the bridge's 1 s
+    window only, not a 10 s warm-up), and replay gives the same annotations. After a command that may
+    change what the unit measures, the restart is a new clock segment, unlocked for its warm-up."""
+    from bighand_capture.timing.stream_bridge import BRIDGE_WINDOW_NS
+
+    config_path = make_config(writer_messages=1 << 20)
+    restart = 500
+    path = _record_through_hardware_source(config_path, tmp_path / "rec", 10**9, {}, seconds=4.0,
+                                           restart_before_read=restart, restart_commands=commands, warm=True)
+    changes = [m for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/unit0/port_flags"])]
+    restarts = [c for c in changes if c.stream_restarted]
+    assert len(restarts) == 1 and restarts[0].stream_resumed is resumed
+    t_restart = restarts[0].before_read_ns
+    after = _locked_after(path, t_restart)
+    assert after and not all(locked for _, locked in after)  # the frames right after the restart are not
+    settled = [locked for t, locked in after if t > t_restart + BRIDGE_WINDOW_NS + 200_000_000]
+    assert settled and all(settled) is resumed and any(settled) is resumed
+    recorded = annotations(path)
+    out = tmp_path / "replayed.mcap"
+    replay_recording(path, out)
+    assert annotations(out) == recorded

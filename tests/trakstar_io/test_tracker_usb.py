@@ -398,5 +398,7 @@ def test_the_service_turns_the_periodic_health_check_on(tmp_path) -> None:
     p.write_text(text.replace("[tracker]\n", "[tracker]\nhealth_check_interval_s = 2.5\n"))
     src = HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES)
     assert src.tracker_options().health_check_interval_s == 2.5
-    p.write_text(text)
+    p.write_text(text.replace("[tracker]\n", "[tracker]\nhealth_check_interval_s = 0\n"))
     assert HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES).tracker_options().health_check_interval_s is None
+    p.write_text(text)  # the default: saturation is looked for every minute
+    assert HardwareTrackerSource(load_config(p), RecordFormat.POSITION_ANGLES).tracker_options().health_check_interval_s == 60.0

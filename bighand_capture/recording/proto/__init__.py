@@ -328,6 +328,14 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, bool, str]]]] = {
                 "the unit started a new stream before this read (reconnect, restart after a stop): the "
                 "decoder restarts its report counter at 0 and flags the first report AFTER_RECONNECT",
             ),
+            (
+                "stream_resumed",
+                "bool",
+                False,
+                "with stream_restarted: only commands that leave the unit measuring were sent since its last "
+                "record (a health probe's stop, examine, stream), so the clock model tries to bridge the gap "
+                "onto its current segment (timing/stream_bridge.py)",
+            ),
         ],
     ),
     "ProtocolCoverage": (

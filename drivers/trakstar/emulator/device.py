@@ -72,10 +72,15 @@ class DeviceBehaviour:
     status_word: str = "flock"  # "flock": the Flock guide's bit layout (p.111-112); "zero": always 0x0000
     transmitter_on_at_power_on: bool = True  # False: nothing is measured until NEXT TRANSMITTER 0x30 0x00
     fbb_config_busy_ns: int = FBB_CONFIG_BUSY_NS  # input ignored this long after FBB auto-config
+    # "continuous": the measurement cycle runs on through a stream stop (the sync cable's grid); "restart":
+    # each STREAM starts the unit's cycle afresh at the command's instant (no public source says which)
+    cycle_on_stream: str = "continuous"
 
     def __post_init__(self) -> None:
         if self.records_per_cycle not in (1, 3):
             raise ValueError(f"records_per_cycle must be 1 or 3, got {self.records_per_cycle}")
+        if self.cycle_on_stream not in ("continuous", "restart"):
+            raise ValueError(f"cycle_on_stream must be 'continuous' or 'restart', got {self.cycle_on_stream!r}")
         if self.status_word not in ("flock", "zero"):
             raise ValueError(f"status_word must be 'flock' or 'zero', got {self.status_word!r}")
         QuaternionConvention(self.quaternion_convention)
@@ -89,6 +94,7 @@ class DeviceBehaviour:
             "records_per_cycle": self.records_per_cycle,
             "status_word": self.status_word,
             "transmitter_on_at_power_on": self.transmitter_on_at_power_on,
+            "cycle_on_stream": self.cycle_on_stream,
         }
 _NS_PER_S_X256 = 256_000_000_000  # 1 s in ns x 256 (the rate word is Hz x 256)
 
@@ -222,6 +228,7 @@ class EmulatedUnit:
                 raise ValueError(f"motion sensor {s} is not in the motion source (0..{self.motion.n_sensors - 1})")
         self.motion_sensors = sensors
         self.cycle_clock = cycle_clock if cycle_clock is not None else CycleClock(0)
+        self._grid = self.cycle_clock  # the report instants: the shared grid, or this unit's since its STREAM
         self.clock = clock
         self.faults = faults if faults is not None else FaultPlan()
         self.serial_number = serial_number
@@ -306,7 +313,7 @@ class EmulatedUnit:
     def _set_rate_word(self, word: int, now_ns: int) -> None:
         self.rate_word = word
         if self.streaming:
-            self._next_k = self.cycle_clock.first_report_at_or_after(now_ns, word, self._per_cycle)
+            self._next_k = self._grid.first_report_at_or_after(now_ns, word, self._per_cycle)
 
     # ----------------------------------------------------------------------------------------------
     # fault injection (immediate); FaultPlan events call the same methods
@@ -425,7 +432,7 @@ class EmulatedUnit:
         with self._lock:
             if not self.streaming or not self.connected:
                 return None
-            return self.cycle_clock.report_time_ns(self._next_k, self.rate_word, self._per_cycle)
+            return self._grid.report_time_ns(self._next_k, self.rate_word, self._per_cycle)
 
     def _time(self, now_ns: int | None) -> int:
         if now_ns is None:
@@ -448,7 +455,7 @@ class EmulatedUnit:
         if not self.streaming:
             return
         rw = self.rate_word
-        cc = self.cycle_clock
+        cc = self._grid
         per_cycle = self._per_cycle
         while True:
             t = cc.report_time_ns(self._next_k, rw, per_cycle)
@@ -674,7 +681,9 @@ class EmulatedUnit:
                 return
             self.streaming = True
             self.stream_port = port if port is not None else 0
-            self._next_k = self.cycle_clock.first_report_at_or_after(now_ns, self.rate_word, self._per_cycle)
+            if self.behaviour.cycle_on_stream == "restart":
+                self._grid = CycleClock(now_ns)
+            self._next_k = self._grid.first_report_at_or_after(now_ns, self.rate_word, self._per_cycle)
         elif cmd == Command.STOP_STREAM:
             self.streaming = False
         elif cmd == Command.RUN:
