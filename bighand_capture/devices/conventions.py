@@ -58,3 +58,13 @@ def resolve_conventions(config: Config, metadata: Mapping[str, str], unit: int
     pq, pm = pinned_conventions(config)
     rq, rm = recorded_conventions(metadata, unit)
     return pq or rq, pm or rm
+
+
+def recorded_mode(metadata: Mapping[str, str], unit: int) -> str:
+    """How unit ``unit`` was read in a recording: "poll" (POINT answers, one port each: decoded by
+    ``drivers.trakstar.polled.PolledDecoder``) or "stream" (group mode; also every file that says nothing)."""
+    key = f"device.tracker.unit{unit}.mode"
+    mode = metadata.get(key) or "stream"
+    if mode not in ("stream", "poll"):
+        raise ValueError(f"the recording's metadata {key} = {mode!r} is not a tracker mode (stream, poll)")
+    return mode

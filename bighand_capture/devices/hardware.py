@@ -20,7 +20,7 @@ import collections
 import json
 import logging
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from bighand_capture.service.config import Config
 from bighand_capture.devices.sources import (
@@ -33,10 +33,9 @@ from bighand_capture.devices.sources import (
     TrackerSource,
 )
 from drivers.depth.frame import DepthFrame
-from drivers.trakstar.types import RecordFormat, SensorFlags
-
-if TYPE_CHECKING:
-    from drivers.trakstar.decoder import RecordDecoder
+from drivers.trakstar.decoder import RecordDecoder
+from drivers.trakstar.polled import PolledDecoder
+from drivers.trakstar.types import MatrixConvention, QuaternionConvention, RecordFormat, SensorFlags
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +82,7 @@ class HardwareTrackerSource(TrackerSource):
         # per unit: tapped transport reads (host_ns, data, commands written before it), oldest first
         self._taps: dict[int, collections.deque[tuple[int, bytes, list[tuple[int, bytes]]]]] = {}
         self._sent: dict[int, list[tuple[int, bytes]]] = {}
-        self._decoders: dict[int, RecordDecoder] = {}
+        self._decoders: dict[int, RecordDecoder | PolledDecoder] = {}
         self._tails: dict[int, bytes] = {}  # the last 2 record sizes of bytes fed per unit (for the carry)
         self._carry: dict[int, bytes] = {}  # bytes to put in front of the next chunk of the unit
         self._before: tuple[int, bytes] | None = None  # (unit, bytes held back before the last chunk)
@@ -97,16 +96,13 @@ class HardwareTrackerSource(TrackerSource):
 
     def _make_decoders(self) -> None:
         from bighand_capture.service.factory import unit_ports
-        from drivers.trakstar.decoder import RecordDecoder
-
         from bighand_capture.devices.conventions import pinned_conventions
         from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
 
         q, m = pinned_conventions(self.config)  # "auto": the driver's self-test settles it at the first read
         for u in range(len(self.config.tracker.units)):
-            self._decoders[u] = RecordDecoder(self.fmt, unit=u, group_mode=True, ports=unit_ports(self.config, u),
-                                              quaternion_convention=q or DEFAULT_QUATERNION_CONVENTION,
-                                              matrix_convention=m or DEFAULT_MATRIX_CONVENTION)
+            self._decoders[u] = make_unit_decoder(self.fmt, u, unit_ports(self.config, u),
+                                                  q or DEFAULT_QUATERNION_CONVENTION, m or DEFAULT_MATRIX_CONVENTION)
             self._taps[u] = collections.deque()
             self._sent[u] = []
             self._tails[u] = b""
@@ -142,20 +138,15 @@ class HardwareTrackerSource(TrackerSource):
         except Exception as exc:  # configuration refused by the unit, etc.: say which device
             raise DeviceError(f"tracker: {exc}") from exc
 
-    def _conventions_of(self, unit: int) -> tuple[Any, Any] | None:
-        """The conventions the driver configured ``unit`` with (after its self-test), once connected.
-
-        A unit the self-test moved to POINT polling (group-mode streaming does not deliver on it) is
-        refused: its reads are single records without address bytes, which this source and replay do not
-        decode yet (the driver's own ``Tracker`` reads such a unit)."""
+    def _conventions_of(self, unit: int) -> tuple[Any, Any, str] | None:
+        """The conventions and mode ("stream" | "poll") the driver configured ``unit`` with (after its
+        self-test), once connected; None before."""
         unit_stats = getattr(self._tracker, "unit_stats", None)  # test doubles of the driver may have none
         stats = unit_stats() if unit_stats is not None else []
         cfg = stats[unit].config if unit < len(stats) else None
-        if cfg is not None and cfg.mode != "stream":
-            raise DeviceError(f"tracker unit {unit}: group-mode streaming does not deliver on this unit (first-contact "
-                              "self-test) and recording a polled unit is not supported yet; run `bighand-capture "
-                              "devices --selftest` and send its report (docs/HARDWARE.md)")
-        return (cfg.quaternion_convention, cfg.matrix_convention) if cfg is not None else None
+        if cfg is None:
+            return None
+        return cfg.quaternion_convention, cfg.matrix_convention, cfg.mode
 
     def tracker_options(self) -> Any:
         """The driver's options: the periodic health check (saturation and lost sensors reach the records
@@ -168,16 +159,19 @@ class HardwareTrackerSource(TrackerSource):
                 sent: list[tuple[int, bytes]]) -> TrackerChunk:
         dec = self._decoders[unit]
         if unit not in self._settled:  # the first read of the stream: read the words as the unit was set up
-            conventions = self._conventions_of(unit)
-            if conventions is not None:
+            found = self._conventions_of(unit)
+            if found is not None:
                 self._settled.add(unit)
-                if conventions != (dec.quaternion_convention, dec.matrix_convention) and not dec.records:
-                    from drivers.trakstar.decoder import RecordDecoder
-
-                    dec = self._decoders[unit] = RecordDecoder(
-                        self.fmt, unit=unit, group_mode=True, ports=dec.ports,
-                        quaternion_convention=conventions[0], matrix_convention=conventions[1])
+                polled = found[2] == "poll"
+                if (found[:2] != (dec.quaternion_convention, dec.matrix_convention) or polled) and not dec.records:
+                    dec = self._decoders[unit] = make_unit_decoder(self.fmt, unit, dec.ports, found[0], found[1],
+                                                                   polled=polled)
         changed = self._apply_health(unit, dec)
+        if isinstance(dec, PolledDecoder):
+            # POINT answers, one port each: attributed by the commands written before them (no carry: a cut
+            # answer stays behind with its POINT, live and in replay)
+            self._before = (unit, b"")
+            return TrackerChunk(unit, host_ns, data, dec.feed(data, host_ns, sent), sent, port_flags=changed)
         restarted = bool(sent) and dec.records > 0 and any(cmd == STREAM_COMMAND for _, cmd in sent)
         if restarted:
             # the driver started a new stream (a reconnect, a health probe's restart): the unit's report
@@ -198,7 +192,7 @@ class HardwareTrackerSource(TrackerSource):
         self._tails[unit] = (before + data)[-2 * dec.record_size:]
         return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed, stream_restarted=restarted)
 
-    def _apply_health(self, unit: int, dec: RecordDecoder) -> dict[int, SensorFlags] | None:
+    def _apply_health(self, unit: int, dec: RecordDecoder | PolledDecoder) -> dict[int, SensorFlags] | None:
         """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on.
 
         Returns the flags of every port of the unit when they changed (the recording needs the change to
@@ -323,6 +317,17 @@ class HardwareTrackerSource(TrackerSource):
                 if st.selftest is not None:
                     d[f"unit{i}.selftest"] = json.dumps(st.selftest.to_json(), sort_keys=True)
         return d
+
+
+def make_unit_decoder(fmt: RecordFormat, unit: int, ports: tuple[int, ...], quaternion_convention: QuaternionConvention,
+                      matrix_convention: MatrixConvention, *, polled: bool = False) -> RecordDecoder | PolledDecoder:
+    """The decoder of one unit's raw reads, as the live source and replay both set it up: group mode over
+    ``ports`` for a streaming unit, per-port POINT answers for a polled one (``drivers.trakstar.polled``)."""
+    if polled:
+        return PolledDecoder(fmt, unit=unit, ports=ports, quaternion_convention=quaternion_convention,
+                             matrix_convention=matrix_convention)
+    return RecordDecoder(fmt, unit=unit, group_mode=True, ports=ports, quaternion_convention=quaternion_convention,
+                         matrix_convention=matrix_convention)
 
 
 def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) -> list[Any]:

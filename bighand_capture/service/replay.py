@@ -38,12 +38,13 @@ from bighand_capture.recording.reader import (
 from bighand_capture.recording.writer import RecordingWriter, SessionInfo, WriterConfig
 from bighand_capture.service.config import Config, load_config, parse_config
 from bighand_capture.devices.sources import TrackerChunk
-from bighand_capture.devices.conventions import recorded_conventions, resolve_conventions
+from bighand_capture.devices.conventions import recorded_conventions, recorded_mode, resolve_conventions
+from bighand_capture.devices.hardware import make_unit_decoder
 from bighand_capture.service.factory import processor_settings, unit_ports
 from bighand_capture.service.merge import ArrivalMerger
 from bighand_capture.service.processing import FrameProcessor, FrameResult, SampleBatch
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
-from drivers.trakstar.decoder import RecordDecoder
+from drivers.trakstar.polled import PolledDecoder
 from drivers.trakstar.types import MatrixConvention, QuaternionConvention, RecordFormat, SensorFlags
 
 log = logging.getLogger(__name__)
@@ -80,7 +81,8 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                 preroll_wait_ns: int = PREROLL_WAIT_NS) -> Any:
     """Raw reads, commands, depth metadata (no image decoding) and passthrough messages, by arrival time.
 
-    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta), ("port_flags", TrackerPortFlags
+    Yields ("read", unit, arrival_ns, data, transport), ("command", unit, sent_ns, data) -- sorted before a
+    read of the same ns --, ("depth", meta), ("port_flags", TrackerPortFlags
     message) -- sorted before the read of its unit arriving at its ``before_read_ns``, whatever the order of
     the messages in the file --, ("preroll", ClockPreroll message)
     at once when the file has one (it precedes the reads and frames it must be applied before: they
@@ -136,6 +138,9 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                     latest = arrival
             elif topic.startswith("/tracker/unit") and topic.endswith("/commands"):
                 yield ("copy", topic, rec.log_time, rec.data)
+                # before a read of the same ns: a command is written before the read that answers it
+                heapq.heappush(heap, (msg.sent_ns, 0, seq, ("command", msg.unit, msg.sent_ns, bytes(msg.data))))
+                seq += 1
             elif topic.startswith("/tracker/unit") and topic.endswith("/port_flags"):
                 yield ("copy", topic, rec.log_time, rec.data)
                 try:
@@ -313,9 +318,13 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
         q, m = resolve_conventions(cfg, meta, u)
         conventions[u] = (QuaternionConvention(quaternion_convention) if quaternion_convention else q,
                           MatrixConvention(matrix_convention) if matrix_convention else m)
-    decoders = {u: RecordDecoder(fmt, unit=u, group_mode=True, ports=unit_ports(cfg, u),
-                                 quaternion_convention=conventions[u][0], matrix_convention=conventions[u][1])
+    try:
+        polled = {u: recorded_mode(meta, u) == "poll" for u in range(n_units)}
+    except ValueError as exc:
+        raise ReplayError(f"{inp}: {exc}") from None
+    decoders = {u: make_unit_decoder(fmt, u, unit_ports(cfg, u), conventions[u][0], conventions[u][1], polled=polled[u])
                 for u in range(n_units)}
+    sent: dict[int, list[tuple[int, bytes]]] = {u: [] for u in range(n_units)}  # commands before a polled unit's next read
     writer = _PassthroughWriter(
         WriterConfig(path=out, chunk_compression=compression, min_free_bytes=0, queue_max_items=1 << 20),
         _output_session(reader, inp, cfg, config_path=config, sync_mode=settings.sync_mode, hand=hand,
@@ -383,12 +392,23 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                 if change.stream_restarted:  # the unit started a new stream at this read, as live
                     decoders[change.unit].restart_stream()
                 continue
+            if kind == "command":
+                _, unit, sent_ns, cmd = ev
+                if unit in sent and polled[unit]:  # what a polled unit's next read answers (as live)
+                    sent[unit].append((sent_ns, cmd))
+                continue
             if kind == "read":
                 _, unit, t, data, _transport = ev
                 if unit not in decoders:
                     raise ReplayError(f"raw channel of unit {unit} but the config has {n_units} unit(s)")
                 reads += 1
-                ready = merger.push(unit, t, TrackerChunk(unit, t, data, decoders[unit].feed(data, t)))
+                dec = decoders[unit]
+                if isinstance(dec, PolledDecoder):
+                    before, sent[unit] = sent[unit], []
+                    records = dec.feed(data, t, before)
+                else:
+                    records = dec.feed(data, t)
+                ready = merger.push(unit, t, TrackerChunk(unit, t, data, records))
             else:
                 frame = _frame_from_meta(ev[1])
                 t = frame.host_ns

@@ -358,7 +358,7 @@ def encode_record(
 _HI_TABLE = bytes(0 if b < 0x80 else 1 for b in range(256))  # bytes.translate: phasing bit -> 1
 
 _RECORD_FIELDS = ("unit", "port", "counter", "host_ns", "position_mm", "quaternion_wxyz", "angles_deg",
-                  "matrix", "button", "flags", "quality")
+                  "matrix", "button", "flags", "quality", "request_ns")
 
 
 def _record_setters() -> tuple[Callable[[TrackerRecord, object], None], ...] | None:
@@ -385,17 +385,17 @@ def _make_record_factory() -> Callable[..., TrackerRecord]:
     """
     if _RECORD_SETTERS is None:
         def plain(unit, port, counter, host_ns, position_mm, quaternion_wxyz, angles_deg, matrix,
-                  button, flags):
+                  button, flags, request_ns=None):
             return TrackerRecord(unit, port, counter, host_ns, position_mm, quaternion_wxyz, angles_deg, matrix,
-                                 button, flags)
+                                 button, flags, request_ns=request_ns)
         return plain
     new = object.__new__
     cls = TrackerRecord
-    (s_unit, s_port, s_counter, s_host, s_pos, s_quat, s_ang, s_mat, s_button, s_flags, s_quality) = (
-        _RECORD_SETTERS)
+    (s_unit, s_port, s_counter, s_host, s_pos, s_quat, s_ang, s_mat, s_button, s_flags, s_quality,
+     s_request) = _RECORD_SETTERS
 
     def fast(unit, port, counter, host_ns, position_mm, quaternion_wxyz, angles_deg, matrix,
-             button, flags):
+             button, flags, request_ns=None):
         r = new(cls)
         s_unit(r, unit)
         s_port(r, port)
@@ -408,6 +408,7 @@ def _make_record_factory() -> Callable[..., TrackerRecord]:
         s_button(r, button)
         s_flags(r, flags)
         s_quality(r, None)
+        s_request(r, request_ns)
         return r
 
     return fast
@@ -415,14 +416,14 @@ def _make_record_factory() -> Callable[..., TrackerRecord]:
 
 new_record: Callable[..., TrackerRecord] = _make_record_factory()
 """``new_record(unit, port, counter, host_ns, position_mm, quaternion_wxyz, angles_deg, matrix, button,
-flags)``: a ``TrackerRecord`` (quality None), built fast. Internal to the driver package (tracker.py uses
+flags, request_ns=None)``: a ``TrackerRecord`` (quality None), built fast. Internal to the driver package (tracker.py uses
 it for its re-stamped copies); everything else should call ``TrackerRecord`` itself."""
 
 
 def record_with(r: TrackerRecord, counter: int, flags: SensorFlags) -> TrackerRecord:
     """``dataclasses.replace(r, counter=counter, flags=flags)``, fast (quality is kept). Driver-internal."""
     out = new_record(r.unit, r.port, counter, r.host_ns, r.position_mm, r.quaternion_wxyz, r.angles_deg, r.matrix,
-                     r.button, flags)
+                     r.button, flags, r.request_ns)
     if r.quality is not None:
         object.__setattr__(out, "quality", r.quality)
     return out
@@ -813,7 +814,8 @@ class RecordDecoder:
             ut = _scaled_table(_UNIT_PER_WORD)
             new = object.__new__
             cls = TrackerRecord
-            s_unit, s_port, s_counter, s_host, s_pos, s_quat, s_ang, s_mat, s_button, s_flags, s_quality = setters
+            (s_unit, s_port, s_counter, s_host, s_pos, s_quat, s_ang, s_mat, s_button, s_flags, s_quality,
+             s_request) = setters
 
             def loop_position_quaternion(data: bytes, k: int, host_ns: int) -> list[TrackerRecord] | None:
                 g = self._next_g
@@ -849,6 +851,7 @@ class RecordDecoder:
                     s_button(r, None)
                     s_flags(r, flags)
                     s_quality(r, None)
+                    s_request(r, None)
                     append(r)
                     g += 1
                 self._next_g = g

@@ -47,6 +47,7 @@ class SensorFlags(enum.IntFlag):
     OVER_TEMPERATURE = 0x40000
     ZERO_POSE = 0x80000  # position exactly (0, 0, 0): the transmitter's centre, where no sensor can be
     CONVENTION_UNKNOWN = 0x100000  # orientation words whose convention the self-test has not settled
+    POLLED = 0x200000  # answer to a POINT (a polled unit): timed by its round trip, not by the unit's cycle
 
     @property
     def unhealthy(self) -> bool:
@@ -124,3 +125,6 @@ class TrackerRecord:
     button: int | None = None  # button byte when enabled
     flags: SensorFlags = SensorFlags.NONE
     quality: int | None = None  # NDI quality word when available (higher = more distortion)
+    # polled records (flag POLLED): CLOCK_MONOTONIC ns when the POINT that asked for it was written
+    # (drivers.trakstar.polled); None for streamed records
+    request_ns: int | None = None

@@ -133,6 +133,27 @@ def annotations(path: Path) -> list[tuple[int, bytes]]:
     return [(t, m.SerializeToString()) for _, t, m, _ in RecordingReader(path).iter_messages(["/hand/annotation"])]
 
 
+def record_take(built: Any, session: str, min_frames: int) -> tuple[dict[str, Any], dict[str, Any], int]:
+    """Start the built service, record a take of more than ``min_frames`` depth frames once both units and
+    the camera deliver, stop, shut down; returns (status while recording, the stop summary, late merges)."""
+    p = built.pipeline
+    built.service.start()
+    try:
+        # streaming for a while before the recording starts: the decoders must restart at record start
+        wait_for(lambda: p.status()["devices"][0]["items"] > 200 and p.status()["devices"][1]["items"] > 30,
+                 what="both units and the camera to stream")
+        # a cold start on emulated hardware: the clocks are still warming up (the take is flagged)
+        built.service.handle({"cmd": "record.start", "subject": "s01", "session": session, "force": True})
+        wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > min_frames,
+                 what=f"{min_frames} depth frames recorded")
+        st = built.service.status()
+        summary = p.stop_recording()
+        late = p.status()["queues"]["sync"]["late"]
+    finally:
+        built.service.shutdown()
+    return st, summary, late
+
+
 def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
         make_config, usb_units, camera_layer, tmp_path: Path) -> None:
     config = load_config(hardware_config(make_config, tmp_path))
@@ -144,20 +165,7 @@ def test_usb_units_and_v4l2_camera_record_pair_and_replay_bit_for_bit(
     built = build_service(config, loaded.shape, loaded.calibration, usb_backend=usb_units,
                           v4l2_os_layer=camera_layer, merge_stall_ns=STARVATION_TOLERANT_STALL_NS)
     assert isinstance(built.pipeline.devices[0].source, HardwareTrackerSource)
-    p = built.pipeline
-    built.service.start()
-    try:
-        # streaming for a while before the recording starts: the decoders must restart at record start
-        wait_for(lambda: p.status()["devices"][0]["items"] > 200 and p.status()["devices"][1]["items"] > 30,
-                 what="both units and the camera to stream")
-        # a cold start on emulated hardware: the clocks are still warming up (the take is flagged)
-        built.service.handle({"cmd": "record.start", "subject": "s01", "session": "usb", "force": True})
-        wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > 90, what="1.5 s of recording")
-        st = built.service.status()
-        summary = p.stop_recording()
-        late = p.status()["queues"]["sync"]["late"]
-    finally:
-        built.service.shutdown()
+    st, summary, late = record_take(built, "usb", 90)
     dev = st["devices"][0]
     assert dev["unit0_state"] == "streaming" and dev["unit1_state"] == "streaming"
     # the self-test ran at first contact and found what the emulator sends (the public record's default)
