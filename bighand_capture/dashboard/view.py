@@ -53,6 +53,9 @@ def readiness(timing: dict[str, Any]) -> Text:
         return Text("timing ?", style="dim")
     if timing["ready"]:
         return Text(" READY ", style="bold black on green")
+    if timing.get("polled_units") and not timing.get("warmup_remaining_s"):
+        # a polled unit never meets the timing figure: no warm-up would end this (record start --force)
+        return Text(" POLLED: NOT TIMING-LOCKED ", style="bold black on yellow")
     left = math.ceil(timing.get("warmup_remaining_s") or 1.0)
     return Text(f" WARMING UP {left} s ", style="bold black on yellow")
 
@@ -167,7 +170,8 @@ def render(status: dict[str, Any], height: int | None = None) -> Group:
         tim.add_column(col, justify="left" if col == "stream" else "right")
     for st in timing.get("streams", []):
         n = st.get("name", "?")
-        tim.add_row(n, _cell(_fmt(st.get("locked")), level_of(alerts, f"timing.{n}.locked")),
+        locked = f"polled {_fmt(st.get('records_per_s'), '.0f')}/s" if st.get("polled") else _fmt(st.get("locked"))
+        tim.add_row(n, _cell(locked, level_of(alerts, f"timing.{n}.locked")),
                     _cell(_fmt(st.get("drift_ppm"), ".1f"), level_of(alerts, f"timing.{n}.drift")),
                     _fmt(st.get("uncertainty_us"), ".1f"), _fmt(st.get("lost")), _fmt(st.get("resets")))
     tim.caption = (f"offset between units: {_fmt(timing.get('unit_offset_us'), '.1f')} us; records lost: missing "

@@ -74,7 +74,7 @@ class HardwareTrackerSource(TrackerSource):
         self.name = "tracker"
         self.unit = 0
         self.sensor_count = len(config.tracker.sensors)
-        self.expected_hz = config.tracker.records_per_s
+        self.configured_hz = config.tracker.records_per_s
         self.usb_backend = usb_backend
         self.connect_timeout_s = connect_timeout_s
         self._tracker: Any = None
@@ -93,6 +93,19 @@ class HardwareTrackerSource(TrackerSource):
         self.max_pending_reads = 100_000  # per unit, ~70 s of USB reads at 1440/s; beyond: dropped, counted
         self.reads_dropped = 0
         self._make_decoders()
+
+    @property
+    def expected_hz(self) -> float:
+        """Records/s per sensor to expect: the configured rate while every unit streams; with a unit the
+        self-test moved to POINT polling, the polling rate that self-test measured (the host's round trips
+        set it, not the unit's cycle: a polled unit is not at ``tracker.records_per_s``)."""
+        rates = [self.configured_hz]
+        unit_stats = getattr(self._tracker, "unit_stats", None)
+        for st in unit_stats() if unit_stats is not None else []:
+            measured = polled_rate_hz(st)
+            if measured is not None:
+                rates.append(measured)
+        return min(rates)
 
     def _make_decoders(self) -> None:
         from bighand_capture.service.factory import unit_ports
@@ -294,6 +307,11 @@ class HardwareTrackerSource(TrackerSource):
             out[f"unit{i}_phase_errors"] = self._decoders[i].phase_errors if i in self._decoders else st.phase_errors
             out[f"unit{i}_reconnects"] = st.reconnects
             out[f"unit{i}_gaps"] = st.gaps
+            if st.config is not None:
+                out[f"unit{i}_mode"] = st.config.mode
+            polled = polled_rate_hz(st)
+            if polled is not None:  # what the self-test measured; the device's rate_hz is the live rate
+                out[f"unit{i}_selftest_poll_hz"] = round(polled, 1)
             out[f"unit{i}_selftest"] = ("pending" if st.selftest is None else "ok" if st.selftest.ok else "problems")
             if st.config is not None:
                 out[f"unit{i}_quaternion_convention"] = st.config.quaternion_convention.value
@@ -317,6 +335,16 @@ class HardwareTrackerSource(TrackerSource):
                 if st.selftest is not None:
                     d[f"unit{i}.selftest"] = json.dumps(st.selftest.to_json(), sort_keys=True)
         return d
+
+
+def polled_rate_hz(stats: Any) -> float | None:
+    """The POINT polling rate (records/s of its slowest sensor) a unit's self-test measured, when the unit
+    is polled (``UnitStats``: config mode "poll"); else None."""
+    cfg, report = getattr(stats, "config", None), getattr(stats, "selftest", None)
+    if cfg is None or cfg.mode != "poll" or report is None:
+        return None
+    rates = [min(c.records_per_s.values()) for c in report.streams if c.mode == "poll" and c.ok and c.records_per_s]
+    return rates[-1] if rates else None
 
 
 def make_unit_decoder(fmt: RecordFormat, unit: int, ports: tuple[int, ...], quaternion_convention: QuaternionConvention,

@@ -236,7 +236,15 @@ class Service:
         if ready:
             return
         streams = self.pipeline.processor_status().get("timing", {}).get("streams", [])
-        waiting = [f"{s['name']} {math.ceil(s.get('warmup_remaining_s') or 1.0)} s" for s in streams if not s.get("locked")]
+        polled = [s for s in streams if s.get("polled")]
+        if polled and not left_s:
+            raise ControlError("polled_timing", (
+                f"{', '.join(s['name'] for s in polled)} polled (group-mode streaming does not deliver on the unit: "
+                "first-contact self-test): its records are timed by their POINT round trips, "
+                f"+-{max(s.get('uncertainty_us') or 0.0 for s in polled):.0f} us, not the 20 us figure, so every "
+                "frame is annotated timing_unlocked (docs/HARDWARE.md); record start --force to record anyway"))
+        waiting = [f"{s['name']} {math.ceil(s.get('warmup_remaining_s') or 1.0)} s" for s in streams
+                   if not s.get("locked") and not s.get("polled")]
         if not any(s.get("name") == "camera" for s in streams):
             waiting.append("camera: no frame yet")
         raise ControlError("warming_up", f"the clock models are warming up: {math.ceil(left_s)} s to go ({', '.join(waiting)}); "

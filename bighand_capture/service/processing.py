@@ -32,6 +32,7 @@ from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.status import Window
 from bighand_capture.sync import NO_GAP, SyncResult, Synchroniser, SyncStatus
 from bighand_capture.timing import CameraClock, CycleClock, report_period_ns
+from bighand_capture.timing.polled import PolledTiming
 from bighand_capture.timing.camera_clock import CAMERA_WARMUP_NS
 from bighand_capture.timing.tracker_clock import TRACKER_WARMUP_NS
 from bighand_capture.timing.preroll import CAMERA_STREAM, PREROLL_SPAN_NS, ClockLog, ClockPreroll
@@ -218,6 +219,7 @@ class FrameProcessor:
         self._buf: list[tuple[list[int], list[float], list[float], list[bool]]] = [([], [], [], []) for _ in SENSOR_NAMES]
         self._buf_newest = 0
         self._buffered = 0
+        self.polled: dict[int, PolledTiming] = {}  # units whose records are POINT answers (timing.polled)
         self.clock_log = ClockLog(settings.clock_preroll_ns)
         self.preroll_observations = 0  # observations fed by warm_clocks (the recording's pre-roll)
         self.preroll_span_ns = 0  # host-time span of that pre-roll
@@ -317,7 +319,10 @@ class FrameProcessor:
             health, buf, observe = self.health, self._buf, self.clock.observe
             log_add = self.clock_log.add
             for r in recs:
-                if r.counter != last_counter:
+                if r.request_ns is not None:  # a polled unit's POINT answer: timed by its round trip
+                    last_cap = self._polled_timing(unit).observe(r)
+                    last_counter = None
+                elif r.counter != last_counter:
                     last_cap = observe(unit, r.counter, r.host_ns)
                     log_add(unit, r.counter, r.host_ns)
                     last_counter = r.counter
@@ -360,10 +365,18 @@ class FrameProcessor:
             self._push_buffered()
         return out
 
+    def _polled_timing(self, unit: int) -> PolledTiming:
+        """The round-trip timing of a unit whose records are POINT answers (created at its first one)."""
+        pt = self.polled.get(unit)
+        if pt is None:
+            pt = self.polled[unit] = PolledTiming(self.settings.measurement_rate_hz,
+                                                  max(1, len(self._port_sensor.get(unit, {}))))
+        return pt
+
     def _note_unit_lock(self, unit: int, host_ns: int) -> None:
         """After a read of ``unit``: remember from which arrival on its clock maps records timing-locked."""
         c = self.clock.clocks.get(unit)
-        if c is None:
+        if c is None or unit in self.polled:  # a polled unit's times never meet the figure: never locked
             return
         ent = self._unit_lock.get(unit)
         if c.timing_locked:
@@ -496,14 +509,16 @@ class FrameProcessor:
     def timing_readiness(self) -> tuple[bool, float]:
         """(every clock timing-locked, seconds of warm-up still to go): what ``record start`` waits for.
         Before the camera's first frame its clock is unknown: the configured warm-up is still to go. A
-        line not locked yet but past its warm-up span is at most a second or two away: 1 s is reported."""
+        line not locked yet but past its warm-up span is at most a second or two away: 1 s is reported.
+        A polled unit (``polled``) never gets ready and has no warm-up to wait for: with one, ready is False
+        and the seconds are the other clocks' (0 when they are warm)."""
         cam = self.camera_clock
         cam_left = self.settings.camera_warmup_ns if cam is None else cam.warmup_remaining_ns
-        ready = cam is not None and cam.locked and self.clock.timing_locked
-        left_ns = max(self.clock.warmup_remaining_ns, cam_left)
-        if not ready:
-            left_ns = max(left_ns, 1_000_000_000)
-        return ready, (0.0 if ready else left_ns / 1e9)
+        streamed = [c for u, c in self.clock.clocks.items() if u not in self.polled]
+        others = cam is not None and cam.locked and all(c.timing_locked for c in streamed)
+        left_ns = 0 if others else max([cam_left, 1_000_000_000] + [c.warmup_remaining_ns for c in streamed])
+        ready = others and not self.polled
+        return ready, left_ns / 1e9
 
     def _result(self, r: SyncResult, ikf: Any, uv: np.ndarray | None) -> FrameResult:
         frame = self._pending.pop(r.frame_id)
@@ -556,6 +571,9 @@ class FrameProcessor:
         """The ``sensors``, ``timing``, ``sync`` and ``ik`` sections of the service status."""
         streams = []
         for unit, st in self.clock.status().items():
+            if unit in self.polled:
+                streams.append(self.polled[unit].status(f"tracker{unit}"))
+                continue
             c = self.clock.clocks[unit]
             streams.append({"name": f"tracker{unit}", "locked": st.locked, "drift_ppm": st.drift_ppm,
                             "uncertainty_us": st.uncertainty_ns / 1000.0, "segments": st.segments,
@@ -577,6 +595,7 @@ class FrameProcessor:
             "sensors": [h.to_dict() for h in self.health],
             "timing": {"ready": ready, "warmup_remaining_s": left_s, "streams": streams, "unit_offset_us": None if off is None else off / 1000.0,
                        "cycle_locked": self.clock.cycle_locked,
+                       "polled_units": sorted(self.polled),
                        "frames_timing_unlocked": self.timing_unlocked_frames,
                        "camera_latency_us": self.camera_latency()[0] / 1000.0,
                        "camera_latency_source": self.camera_latency()[1],

@@ -156,7 +156,11 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
     timing = status.get("timing", {})
     for st in timing.get("streams", []):
         name = st.get("name", "?")
-        if st.get("locked") is False:
+        if st.get("polled"):
+            u = st.get("uncertainty_us")
+            add(AMBER, f"timing.{name}.locked", f"{name} is polled (POINT round trips, "
+                f"+-{'?' if u is None else f'{u:.0f}'} us): its times never meet the timing figure")
+        elif st.get("locked") is False:
             left = st.get("warmup_remaining_s")
             why = f" (warming up, {math.ceil(left)} s to go)" if left else ""
             add(AMBER, f"timing.{name}.locked", f"{name} clock model not locked{why}")

@@ -133,15 +133,19 @@ def annotations(path: Path) -> list[tuple[int, bytes]]:
     return [(t, m.SerializeToString()) for _, t, m, _ in RecordingReader(path).iter_messages(["/hand/annotation"])]
 
 
-def record_take(built: Any, session: str, min_frames: int) -> tuple[dict[str, Any], dict[str, Any], int]:
+def record_take(built: Any, session: str, min_frames: int, before_record: Any = None
+                ) -> tuple[dict[str, Any], dict[str, Any], int]:
     """Start the built service, record a take of more than ``min_frames`` depth frames once both units and
-    the camera deliver, stop, shut down; returns (status while recording, the stop summary, late merges)."""
+    the camera deliver (``before_record(built)`` called then), stop, shut down; returns (status while
+    recording, the stop summary, late merges)."""
     p = built.pipeline
     built.service.start()
     try:
         # streaming for a while before the recording starts: the decoders must restart at record start
         wait_for(lambda: p.status()["devices"][0]["items"] > 200 and p.status()["devices"][1]["items"] > 30,
                  what="both units and the camera to stream")
+        if before_record is not None:
+            before_record(built)
         # a cold start on emulated hardware: the clocks are still warming up (the take is flagged)
         built.service.handle({"cmd": "record.start", "subject": "s01", "session": session, "force": True})
         wait_for(lambda: (p.status()["recording"].get("depth_frames") or 0) > min_frames,

@@ -19,4 +19,8 @@ def test_header_shows_ready_or_how_long_the_warm_up_still_takes() -> None:
     assert "READY" in _header({"ready": True, "warmup_remaining_s": 0.0, "streams": []})
     head = _header({"ready": False, "warmup_remaining_s": 12.2, "streams": []})
     assert "WARMING UP 13 s" in head and "READY" not in head
+    # a polled unit: no warm-up would end it, so the header says why it is not ready instead of a countdown
+    head = _header({"ready": False, "warmup_remaining_s": 0.0, "polled_units": [0], "streams": []})
+    assert "POLLED: NOT TIMING-LOCKED" in head and "WARMING UP" not in head
+    assert "WARMING UP 5 s" in _header({"ready": False, "warmup_remaining_s": 4.5, "polled_units": [0], "streams": []})
     assert "timing ?" in _header({})  # an old service without the field: unknown, not "ready"
