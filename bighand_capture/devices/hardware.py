@@ -20,7 +20,7 @@ import collections
 import json
 import logging
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from bighand_capture.service.config import Config
 from bighand_capture.devices.sources import (
@@ -34,10 +34,9 @@ from bighand_capture.devices.sources import (
 )
 from drivers.depth.frame import DepthFrame
 from drivers.trakstar.commands import leaves_measurement_running
-from drivers.trakstar.types import RecordFormat, SensorFlags
-
-if TYPE_CHECKING:
-    from drivers.trakstar.decoder import RecordDecoder
+from drivers.trakstar.decoder import RecordDecoder
+from drivers.trakstar.polled import PolledDecoder
+from drivers.trakstar.types import MatrixConvention, QuaternionConvention, RecordFormat, SensorFlags
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +75,7 @@ class HardwareTrackerSource(TrackerSource):
         self.name = "tracker"
         self.unit = 0
         self.sensor_count = len(config.tracker.sensors)
-        self.expected_hz = config.tracker.records_per_s
+        self.configured_hz = config.tracker.records_per_s
         self.usb_backend = usb_backend
         self.connect_timeout_s = connect_timeout_s
         self._tracker: Any = None
@@ -84,7 +83,7 @@ class HardwareTrackerSource(TrackerSource):
         # per unit: tapped transport reads (host_ns, data, commands written before it), oldest first
         self._taps: dict[int, collections.deque[tuple[int, bytes, list[tuple[int, bytes]]]]] = {}
         self._sent: dict[int, list[tuple[int, bytes]]] = {}
-        self._decoders: dict[int, RecordDecoder] = {}
+        self._decoders: dict[int, RecordDecoder | PolledDecoder] = {}
         self._tails: dict[int, bytes] = {}  # the last 2 record sizes of bytes fed per unit (for the carry)
         self._carry: dict[int, bytes] = {}  # bytes to put in front of the next chunk of the unit
         self._before: tuple[int, bytes] | None = None  # (unit, bytes held back before the last chunk)
@@ -97,18 +96,28 @@ class HardwareTrackerSource(TrackerSource):
         self.reads_dropped = 0
         self._make_decoders()
 
+    @property
+    def expected_hz(self) -> float:
+        """Records/s per sensor to expect: the configured rate while every unit streams; with a unit the
+        self-test moved to POINT polling, the polling rate that self-test measured (the host's round trips
+        set it, not the unit's cycle: a polled unit is not at ``tracker.records_per_s``)."""
+        rates = [self.configured_hz]
+        unit_stats = getattr(self._tracker, "unit_stats", None)
+        for st in unit_stats() if unit_stats is not None else []:
+            measured = polled_rate_hz(st)
+            if measured is not None:
+                rates.append(measured)
+        return min(rates)
+
     def _make_decoders(self) -> None:
         from bighand_capture.service.factory import unit_ports
-        from drivers.trakstar.decoder import RecordDecoder
-
         from bighand_capture.devices.conventions import pinned_conventions
         from drivers.trakstar.types import DEFAULT_MATRIX_CONVENTION, DEFAULT_QUATERNION_CONVENTION
 
         q, m = pinned_conventions(self.config)  # "auto": the driver's self-test settles it at the first read
         for u in range(len(self.config.tracker.units)):
-            self._decoders[u] = RecordDecoder(self.fmt, unit=u, group_mode=True, ports=unit_ports(self.config, u),
-                                              quaternion_convention=q or DEFAULT_QUATERNION_CONVENTION,
-                                              matrix_convention=m or DEFAULT_MATRIX_CONVENTION)
+            self._decoders[u] = make_unit_decoder(self.fmt, u, unit_ports(self.config, u),
+                                                  q or DEFAULT_QUATERNION_CONVENTION, m or DEFAULT_MATRIX_CONVENTION)
             self._taps[u] = collections.deque()
             self._sent[u] = []
             self._tails[u] = b""
@@ -144,20 +153,15 @@ class HardwareTrackerSource(TrackerSource):
         except Exception as exc:  # configuration refused by the unit, etc.: say which device
             raise DeviceError(f"tracker: {exc}") from exc
 
-    def _conventions_of(self, unit: int) -> tuple[Any, Any] | None:
-        """The conventions the driver configured ``unit`` with (after its self-test), once connected.
-
-        A unit the self-test moved to POINT polling (group-mode streaming does not deliver on it) is
-        refused: its reads are single records without address bytes, which this source and replay do not
-        decode yet (the driver's own ``Tracker`` reads such a unit)."""
+    def _conventions_of(self, unit: int) -> tuple[Any, Any, str] | None:
+        """The conventions and mode ("stream" | "poll") the driver configured ``unit`` with (after its
+        self-test), once connected; None before."""
         unit_stats = getattr(self._tracker, "unit_stats", None)  # test doubles of the driver may have none
         stats = unit_stats() if unit_stats is not None else []
         cfg = stats[unit].config if unit < len(stats) else None
-        if cfg is not None and cfg.mode != "stream":
-            raise DeviceError(f"tracker unit {unit}: group-mode streaming does not deliver on this unit (first-contact "
-                              "self-test) and recording a polled unit is not supported yet; run `bighand-capture "
-                              "devices --selftest` and send its report (docs/HARDWARE.md)")
-        return (cfg.quaternion_convention, cfg.matrix_convention) if cfg is not None else None
+        if cfg is None:
+            return None
+        return cfg.quaternion_convention, cfg.matrix_convention, cfg.mode
 
     def tracker_options(self) -> Any:
         """The driver's options: the periodic health check (saturation and lost sensors reach the records
@@ -170,16 +174,19 @@ class HardwareTrackerSource(TrackerSource):
                 sent: list[tuple[int, bytes]]) -> TrackerChunk:
         dec = self._decoders[unit]
         if unit not in self._settled:  # the first read of the stream: read the words as the unit was set up
-            conventions = self._conventions_of(unit)
-            if conventions is not None:
+            found = self._conventions_of(unit)
+            if found is not None:
                 self._settled.add(unit)
-                if conventions != (dec.quaternion_convention, dec.matrix_convention) and not dec.records:
-                    from drivers.trakstar.decoder import RecordDecoder
-
-                    dec = self._decoders[unit] = RecordDecoder(
-                        self.fmt, unit=unit, group_mode=True, ports=dec.ports,
-                        quaternion_convention=conventions[0], matrix_convention=conventions[1])
+                polled = found[2] == "poll"
+                if (found[:2] != (dec.quaternion_convention, dec.matrix_convention) or polled) and not dec.records:
+                    dec = self._decoders[unit] = make_unit_decoder(self.fmt, unit, dec.ports, found[0], found[1],
+                                                                   polled=polled)
         changed = self._apply_health(unit, dec)
+        if isinstance(dec, PolledDecoder):
+            # POINT answers, one port each: attributed by the commands written before them (no carry: a cut
+            # answer stays behind with its POINT, live and in replay)
+            self._before = (unit, b"")
+            return TrackerChunk(unit, host_ns, data, dec.feed(data, host_ns, sent), sent, port_flags=changed)
         restarted = bool(sent) and dec.records > 0 and any(cmd == STREAM_COMMAND for _, cmd in sent)
         output_only = self._output_only.get(unit, True) and all(leaves_measurement_running(c) for _, c in sent)
         resumed = restarted and output_only
@@ -205,7 +212,7 @@ class HardwareTrackerSource(TrackerSource):
         return TrackerChunk(unit, host_ns, data, records, sent, port_flags=changed, stream_restarted=restarted,
                             stream_resumed=resumed)
 
-    def _apply_health(self, unit: int, dec: RecordDecoder) -> dict[int, SensorFlags] | None:
+    def _apply_health(self, unit: int, dec: RecordDecoder | PolledDecoder) -> dict[int, SensorFlags] | None:
         """Put the driver's current health flags of ``unit``'s ports on the records decoded from now on.
 
         Returns the flags of every port of the unit when they changed (the recording needs the change to
@@ -307,6 +314,11 @@ class HardwareTrackerSource(TrackerSource):
             out[f"unit{i}_phase_errors"] = self._decoders[i].phase_errors if i in self._decoders else st.phase_errors
             out[f"unit{i}_reconnects"] = st.reconnects
             out[f"unit{i}_gaps"] = st.gaps
+            if st.config is not None:
+                out[f"unit{i}_mode"] = st.config.mode
+            polled = polled_rate_hz(st)
+            if polled is not None:  # what the self-test measured; the device's rate_hz is the live rate
+                out[f"unit{i}_selftest_poll_hz"] = round(polled, 1)
             out[f"unit{i}_selftest"] = ("pending" if st.selftest is None else "ok" if st.selftest.ok else "problems")
             if st.config is not None:
                 out[f"unit{i}_quaternion_convention"] = st.config.quaternion_convention.value
@@ -330,6 +342,27 @@ class HardwareTrackerSource(TrackerSource):
                 if st.selftest is not None:
                     d[f"unit{i}.selftest"] = json.dumps(st.selftest.to_json(), sort_keys=True)
         return d
+
+
+def polled_rate_hz(stats: Any) -> float | None:
+    """The POINT polling rate (records/s of its slowest sensor) a unit's self-test measured, when the unit
+    is polled (``UnitStats``: config mode "poll"); else None."""
+    cfg, report = getattr(stats, "config", None), getattr(stats, "selftest", None)
+    if cfg is None or cfg.mode != "poll" or report is None:
+        return None
+    rates = [min(c.records_per_s.values()) for c in report.streams if c.mode == "poll" and c.ok and c.records_per_s]
+    return rates[-1] if rates else None
+
+
+def make_unit_decoder(fmt: RecordFormat, unit: int, ports: tuple[int, ...], quaternion_convention: QuaternionConvention,
+                      matrix_convention: MatrixConvention, *, polled: bool = False) -> RecordDecoder | PolledDecoder:
+    """The decoder of one unit's raw reads, as the live source and replay both set it up: group mode over
+    ``ports`` for a streaming unit, per-port POINT answers for a polled one (``drivers.trakstar.polled``)."""
+    if polled:
+        return PolledDecoder(fmt, unit=unit, ports=ports, quaternion_convention=quaternion_convention,
+                             matrix_convention=matrix_convention)
+    return RecordDecoder(fmt, unit=unit, group_mode=True, ports=ports, quaternion_convention=quaternion_convention,
+                         matrix_convention=matrix_convention)
 
 
 def unit_specs(config: Config, fmt: RecordFormat, *, usb_backend: Any = None) -> list[Any]:
