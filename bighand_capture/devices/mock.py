@@ -12,7 +12,9 @@ Pacing: ``realtime`` sleeps until each event's (shifted) arrival time, so the se
 capture; ``fast`` does not sleep and the devices advance in lock step through small per-device buffers
 (the pipeline's clock then follows the session's own time, see ``now_ns``). ``loop`` plays the session
 again and again, each device's times shifted by its own whole number of periods so the clock models see a
-continuous stream.
+continuous stream; each device goes through its passes on its own reader and the devices' events are merged
+by their shifted arrival times, so no device falls behind the others however many loops are played (their
+loop periods differ: a file-order playback made the demo camera 0.6 ms later per loop).
 
 Faults for tests (the lowest layer, so the pipeline's own handling is what is exercised):
 ``unplug(device, at_ns, duration_ns)`` makes the device raise ``DeviceDisconnected`` and lose its events
@@ -30,10 +32,12 @@ session starts with no recorded flags, as the recording did.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import queue
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,7 +110,8 @@ class MockWorld:
         self._virtual_now = 0
         self._start_offset_ns = start_offset_ns
         self._base_lock = threading.Lock()
-        self.loops_done = 0
+        self.loops_done = 0  # passes of the session every device has begun (beyond the first)
+        self._passes: dict[str, int] = {}
         self.events = 0
         self.cpu_s = 0.0  # CPU time of the playback thread (the simulated hardware, not the service)
         self._go = threading.Event()  # playback starts when set (hold() / release())
@@ -246,6 +251,67 @@ class MockWorld:
                 continue
         return False
 
+    def _device_passes(self, name: str, base: int) -> Iterator[tuple[int, int, Any]]:
+        """``(host ns, pass, item)`` of device ``name``'s events over every pass of the session, in its own
+        arrival order: each pass shifted by the device's own loop period (``shift_ns``), so its arrival
+        times, device times and sequence numbers run on seamlessly from one pass to the next.
+
+        One reader per device, so that each device goes through its passes at its own pace: the devices'
+        loop periods differ (a whole number of each one's own periods), and one reader for all would hand a
+        device's events out by the file's order, later and later against the others' (0.6 ms per pass for
+        the demo session's camera: 180 ms behind after 20 minutes)."""
+        k = 0
+        camera = name == "camera"
+        while True:
+            # the recorded health flags in force (port -> SensorFlags): none at the start of a pass,
+            # replaced by each recorded change, carried by every read of the unit from then on
+            recorded: dict[int, SensorFlags] = {}
+            shift = round(k * self.shift_ns[name])
+            for ev in RecordingReader(self.path).iter_raw(decode_images=camera):
+                if isinstance(ev, TrackerPortFlagsChange):
+                    if f"tracker{ev.unit}" == name:
+                        recorded = {p: SensorFlags(f) for p, f in ev.flags.items()}
+                    continue
+                if isinstance(ev, TrackerRead) and f"tracker{ev.unit}" == name:
+                    yield ev.arrival_ns + base + shift, k, (ev, recorded)
+                elif isinstance(ev, DepthEvent) and camera:
+                    fr = ev.frame
+                    fr.host_ns += base + shift
+                    if fr.device_time_ns is not None:
+                        fr.device_time_ns += round(k * self.camera_device_shift_ns)
+                    fr.sequence += k * self.camera_sequence_shift
+                    yield fr.host_ns, k, (ev, recorded)
+            if not self.loop:
+                return
+            k += 1
+
+    def _tagged(self, i: int, name: str, base: int) -> Iterator[tuple[int, int, str, int, Any]]:
+        """``_device_passes`` with the device's index and name: merge keys (host ns, then device index)."""
+        for host, k, item in self._device_passes(name, base):
+            yield host, i, name, k, item
+
+    def schedule(self, base: int | None = None) -> Iterator[tuple[str, Any]]:
+        """Every device's events, merged in order of their (shifted) arrival times: ``(device name, item)``
+        with item ``("read", host, data, flags)``, ``("frame", frame)`` or ``("unplugged", host)``. What the
+        playback thread hands out, and in this order; ``loops_done`` counts the passes every device began."""
+        base = self._base_ns() if base is None else base
+        names = [n for n in self.device_names if n in self._devices]
+        streams = [self._tagged(i, name, base) for i, name in enumerate(names)]
+        for host, _i, name, k, (ev, recorded) in heapq.merge(*streams):
+            self._virtual_now = host
+            t_rel = (host - base - round(k * self.shift_ns[name])) - self.first_ns + k * self.loop_shift_ns
+            self._passes[name] = k
+            self.loops_done = min(self._passes.values())
+            if self._active(name, "unplug", t_rel):
+                yield name, ("unplugged", host)
+            elif isinstance(ev, TrackerRead):
+                flags = dict(recorded)
+                for f in self._active(name, "flags", t_rel):
+                    flags[f.port] = flags.get(f.port, SensorFlags.NONE) | f.flags
+                yield name, ("read", host, ev.data, flags)
+            else:
+                yield name, ("frame", ev.frame)
+
     def _run(self) -> None:
         while not self._go.wait(0.1):
             if self._stop.is_set():
@@ -254,53 +320,18 @@ class MockWorld:
         # (then the first events are late by the hold, and played at once until caught up)
         base = self._base_ns()
         try:
-            while not self._stop.is_set():
-                # the recorded health flags in force per device (port -> SensorFlags): none at the start of
-                # a pass, replaced by each recorded change, carried by every read of the unit from then on
-                recorded: dict[str, dict[int, SensorFlags]] = {}
-                for ev in RecordingReader(self.path).iter_raw():
-                    if self._stop.is_set():
+            for name, item in self.schedule(base):
+                if self._stop.is_set():
+                    return
+                if self.pace == "realtime":
+                    host = item[1].host_ns if item[0] == "frame" else item[1]
+                    delay = (host - time.monotonic_ns()) / 1e9
+                    if delay > 0 and self._stop.wait(delay):
                         return
-                    if isinstance(ev, TrackerPortFlagsChange):
-                        recorded[f"tracker{ev.unit}"] = {p: SensorFlags(f) for p, f in ev.flags.items()}
-                        continue
-                    if isinstance(ev, TrackerRead):
-                        name, t = f"tracker{ev.unit}", ev.arrival_ns
-                    elif isinstance(ev, DepthEvent):
-                        name, t = "camera", ev.frame.host_ns
-                    else:
-                        continue
-                    dev = self._devices.get(name)
-                    if dev is None:
-                        continue
-                    host = t + base + round(self.loops_done * self.shift_ns[name])
-                    if self.pace == "realtime":
-                        delay = (host - time.monotonic_ns()) / 1e9
-                        if delay > 0 and self._stop.wait(delay):
-                            return
-                    self._virtual_now = host
-                    t_rel = t - self.first_ns + self.loops_done * self.loop_shift_ns
-                    if self._active(name, "unplug", t_rel):
-                        self._put(dev, ("unplugged", host))
-                        continue
-                    if isinstance(ev, TrackerRead):
-                        flags = dict(recorded.get(name, {}))
-                        for f in self._active(name, "flags", t_rel):
-                            flags[f.port] = flags.get(f.port, SensorFlags.NONE) | f.flags
-                        self._put(dev, ("read", host, ev.data, flags))
-                    else:
-                        fr = ev.frame
-                        fr.host_ns = host
-                        if fr.device_time_ns is not None:
-                            fr.device_time_ns += round(self.loops_done * self.camera_device_shift_ns)
-                        fr.sequence += self.loops_done * self.camera_sequence_shift
-                        self._put(dev, ("frame", fr))
-                    self.events += 1
-                    if not self.events % 256:
-                        self.cpu_s = time.thread_time()
-                if not self.loop:
-                    break
-                self.loops_done += 1
+                self._put(self._devices[name], item)
+                self.events += 1
+                if not self.events % 256:
+                    self.cpu_s = time.thread_time()
         except Exception:  # the mock hardware failing must end the devices, not hang them
             log.exception("mock session playback failed")
         finally:
