@@ -736,8 +736,12 @@ class RecordingWriter:
             self._mcap.add_attachment(
                 create_time=t, log_time=t, name=name, media_type=media_type, data=data
             )
+        # the latched messages again, logged at this file's start (not when they were first put): a file's
+        # span (inspect's duration, the summary's message_start_time) is its own data's; the payload keeps
+        # its own timestamp (when the calibration or transform was taken)
+        t_file = None if first_capture_ns is None else self._epoch(first_capture_ns)
         for topic, (log_time, data) in self._latched.items():
-            self._add(topic, log_time, data, latch=False)
+            self._add(topic, log_time if t_file is None else max(log_time, t_file), data, latch=False)
 
     def _finish_file(self) -> None:
         if self._mcap is None:

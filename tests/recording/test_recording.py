@@ -28,6 +28,7 @@ from bighand_capture.recording.codecs import (
     decode_depth,
 )
 from bighand_capture.recording.export import export_file, read_annotation_file
+from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.reader import (
     DepthEvent,
     RecordingReader,
@@ -44,7 +45,7 @@ from bighand_capture.recording.writer import (
 )
 
 sys.path.insert(0, str(Path(__file__).parent))
-from helpers import OFFSET_NS, make_frame, write_session
+from helpers import FRAME_NS, OFFSET_NS, make_frame, write_session
 
 HERE = Path(__file__).parent
 
@@ -771,3 +772,23 @@ def test_codecs_round_trip_any_image(img: np.ndarray) -> None:
             decode_depth(data, codec, img.shape[1], img.shape[0]), img
         )
     assert DepthEncoder("rvl").encode(img) == _rvl_reference(img)
+
+
+def test_rotated_files_span_their_own_data_only(tmp_path: Path) -> None:
+    """Issue 14 item 10b: the latched messages repeated at the start of each rotated file are logged at that
+    file's start, so inspect's duration of a rotated file is its data's (was: from the session's start)."""
+    path = tmp_path / "d.mcap"
+    w, _ = write_session(path, n_frames=60, rotate_duration_s=0.2)  # 60 frames x 16.7 ms = 1 s: 5 files
+    assert len(w.stats.files) == 5
+    latched = {S.TOPIC_CALIBRATION, S.TOPIC_DEPTH_PREVIEW_CALIBRATION, S.TOPIC_TF}
+    for f in w.stats.files[1:]:
+        report = inspect_recording([f])
+        with open(f, "rb") as fh:
+            reader = make_reader(fh)
+            topics = {cid: ch.topic for cid, ch in reader.get_summary().channels.items()}
+            times = [(topics[m.channel_id], m.log_time) for _s, _c, m in reader.iter_messages()]
+        data_start = min(t for topic, t in times if topic not in latched)
+        assert {topic for topic, _ in times} >= latched  # still repeated in every file
+        assert min(t for topic, t in times if topic in latched) >= data_start
+        assert report["start_time_ns"] == data_start
+        assert report["duration_s"] < 0.2 + 2 * FRAME_NS / 1e9  # one rotation interval (and the frame past it)
