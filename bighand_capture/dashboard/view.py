@@ -100,6 +100,12 @@ def _alerts(alerts: list[dict[str, Any]], limit: int) -> Text:
     return al
 
 
+def _stopped_on_error(rec: dict[str, Any]) -> str:
+    """``; stopped on an error: REASON`` when the last recording ended on one (said until the next start)."""
+    err = (rec.get("last_session") or {}).get("error")
+    return f"; stopped on an error: {err}" if err and not rec.get("active") else ""
+
+
 def render_compact(status: dict[str, Any]) -> Group:
     """The dashboard for a small terminal (80x24): header, alerts, one line per section."""
     alerts = status.get("alerts", [])
@@ -123,7 +129,8 @@ def render_compact(status: dict[str, Any]) -> Group:
                style=STYLE[max((level_of(alerts, k) for k in ("sync", "ik")), key=[OK, AMBER, RED].index)])
     tl = rec.get("time_left_s")
     rc = Text(f"recording: {Path(rec.get('file') or '-').name}  disk left {_fmt(None if tl is None else tl / 60, '.0f')} min"
-              if rec.get("active") else "recording: off", style=STYLE[level_of(alerts, "recording")])
+              if rec.get("active") else "recording: off" + ("; the last one stopped on an error (alerts)" if _stopped_on_error(rec) else ""),
+              style=STYLE[level_of(alerts, "recording")])
     return Group(*lines, dev, sen, syn, rc)
 
 
@@ -205,7 +212,8 @@ def render(status: dict[str, Any], height: int | None = None) -> Group:
                    _cell(_fmt(rec.get("overflow", 0)), level_of(alerts, "queues.writer")))
     else:
         last = rec.get("last_session") or {}
-        rc.add_row(f"(not recording; last: {last.get('file') or '-'})", "-", "-", "-", "-", "-", "-")
+        rc.add_row(_cell(f"(not recording; last: {last.get('file') or '-'}){_stopped_on_error(rec)}",
+                         level_of(alerts, "recording.stopped_on_error")), "-", "-", "-", "-", "-", "-")
 
     q = status.get("queues", {})
     qline = Text("queues: " + "  ".join(

@@ -695,10 +695,11 @@ class Pipeline:
             sess.stopped_ns = self.clock_ns()
             sess.stop_reason = reason
             rec_summary = rec.close(reason)
+            error = rec.error  # a stop on an error stays said (status alert) until the next record start
             self.to_live("put_marker", sess.stopped_ns, reason, "stop")
             if self.protocol is not None:
                 self.protocol.session_stopped()
-            summary = sess.to_dict() | {"writer": rec_summary}
+            summary = sess.to_dict() | {"writer": rec_summary, "error": error}
             self.last_session = summary
         finally:
             with self._lock:

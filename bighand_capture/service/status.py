@@ -193,7 +193,13 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
             "recording.time_left", f"disk full in {left / 60:.0f} min")
     if rec.get("error"):
         add(RED, "recording.error", str(rec["error"]))
-    alerts.sort(key=lambda a: a["level"] != RED)
+    last = rec.get("last_session") or {}
+    if not rec.get("active") and last.get("error"):  # sticky: said until the next record start
+        add(RED, "recording.stopped_on_error",
+            f"recording {last.get('subject')}/{last.get('session')} stopped on an error: {last['error']}")
+    # red first, and among the reds the recording's own (a take that failed or stopped is what to act on
+    # first: the compact dashboard shows only the first few)
+    alerts.sort(key=lambda a: (a["level"] != RED, not a["key"].startswith("recording.")))
     return alerts
 
 

@@ -6,16 +6,19 @@ decoder, depth frames as delivered), fast-paced; everything above the device lay
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
 import pytest
+from rich.console import Console
 
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.inspection import inspect_recording
 from bighand_capture.recording.reader import RecordingReader
 from bighand_capture.checks.startup import run_checks
 from bighand_capture.service.config import load_config
+from bighand_capture.dashboard.view import render
 from bighand_capture.control.socket_protocol import ControlClient
 from bighand_capture.service.factory import Built, build_service
 from bighand_capture.service.replay import replay_recording
@@ -194,6 +197,36 @@ def test_disk_nearly_full_stops_the_recording_cleanly(service_built) -> None:
     kinds = [m.kind for _, _, m, _ in RecordingReader(path).iter_messages(["/session/markers"])]
     assert "disk_low" in kinds
     assert built.service.status()["service"]["state"] == "running"  # the service itself goes on
+
+
+def test_an_error_stop_stays_said_until_the_next_record_start(service_built) -> None:
+    """Issue 14 item 10c: after the writer stopped the recording on its own (disk nearly full), status and
+    dashboard keep a red alert with the reason; the next record start clears it."""
+    free = {"bytes": 10 * 10**9}
+    built = service_built(disk_free_bytes=lambda _p: free["bytes"], config_kw={"min_free_disk_mb": 500.0})
+    p, svc = built.pipeline, built.service
+    svc.handle({"cmd": "record.start", "subject": "s01", "session": "full"})
+    wait_for(lambda: p.recorder is not None and p.recorder.writer.stats.depth_frames > 5, what="frames written")
+    free["bytes"] = 100 * 10**6
+    wait_for(lambda: p.check_recorder() is not None or p.recorder is None, what="the writer to stop on low disk")
+    reason = p.last_session["stop_reason"]
+    assert "free" in reason
+    for _ in range(2):  # not a one-off: every snapshot until the next start says it
+        alerts = {a["key"]: a for a in svc.status()["alerts"]}
+        assert alerts["recording.stopped_on_error"]["level"] == "red"
+        assert reason in alerts["recording.stopped_on_error"]["message"]
+        assert "s01/full" in alerts["recording.stopped_on_error"]["message"]
+    for height in (24, None):  # the compact (80x24) and the full dashboard say it
+        console = Console(width=200 if height is None else 80, record=True, file=io.StringIO())
+        console.print(render(svc.status(), height=height))
+        text = " ".join(console.export_text().replace("│", " ").split())  # the reason, wrapped in its panel
+        assert "stopped on an error" in text and "only 0.10 GB free" in text
+    free["bytes"] = 10 * 10**9
+    svc.handle({"cmd": "record.start", "subject": "s01", "session": "again"})
+    assert "recording.stopped_on_error" not in {a["key"] for a in svc.status()["alerts"]}
+    p.stop_recording()
+    # a normal stop is no error: nothing said
+    assert "recording.stopped_on_error" not in {a["key"] for a in svc.status()["alerts"]}
 
 
 class _SlowFile:
