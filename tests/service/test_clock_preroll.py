@@ -110,11 +110,13 @@ def test_bad_prerolls_are_named(session) -> None:
         ClockPreroll(z, z[:2], z, "")
     with pytest.raises(ValueError, match="camera_domain"):
         ClockPreroll(np.full(3, CAMERA_STREAM), z, z, "")
-    with pytest.raises(ValueError, match="stream -2"):
-        ClockPreroll(np.full(3, -2), z, z, "hardware")
+    with pytest.raises(ValueError, match="resumed-stream mark of unit 0"):
+        ClockPreroll(np.full(3, -2), np.ones(3, np.int64), z, "")  # a mark (stream -2 - unit) carries value 0
     proc = _processor(session)
     with pytest.raises(ValueError, match=r"unit\(s\) \[5\]"):
         proc.warm_clocks(ClockPreroll(np.full(3, 5), np.arange(3), np.arange(3), ""))
+    with pytest.raises(ValueError, match=r"unit\(s\) \[4\]"):  # the resumed-stream mark of an unknown unit
+        proc.warm_clocks(ClockPreroll(np.full(3, -6), z, np.arange(3), ""))
     with pytest.raises(ValueError, match="span_ns"):
         ClockLog(-1)
 
