@@ -4,14 +4,19 @@ It publishes the channels a recording carries, with the same schemas and the sam
 (recording/messages.py), whether or not a recording runs, so the Foxglove app shows the depth image
 with the skeleton on it while sensors are fitted. It must never slow the capture:
 
-- the pipeline's hooks (``put_*``, called from the camera reader, the sync thread and the main loop) only
-  append to a bounded queue (``service.queues.BoundedQueue``: a full queue drops the item and counts
-  it), and only when a client subscribed to a channel the item feeds;
-- everything costly (depth coding, protobuf) runs in the live thread, and only for channels someone
-  subscribed to (``Channel.has_sinks``); full-resolution depth is coded only while subscribed, the
-  preview at most ``preview_hz``;
+- with no client subscribed the pipeline calls nothing here (it tests ``wanted``, the subscribed topics);
+  the hooks (``put_*``, called from the camera reader, the sync thread and the main loop) only append to
+  a bounded queue (``service.queues.BoundedQueue``: a full queue drops the item and counts it), and only
+  when a client subscribed to a channel the item feeds;
+- a frame is encoded once: while a recording runs, the writer hands the live view the bytes it has just
+  written (``publish``, the writer's ``MessageTap``) for the full-resolution depth, the annotations and
+  the skeletons, and the pipeline tells the hooks which topics the recording feeds, so the live thread
+  does not encode them again;
+- everything else costly (depth coding, protobuf) runs in the live thread, and only for channels someone
+  subscribed to (``Channel.has_sinks``); the preview at most ``preview_hz``;
 - the server buffers at most ``client_backlog`` messages per client and drops the oldest data message
-  for a slow client (foxglove-sdk's per-client backlog), so a client that does not read holds nothing up.
+  for a slow client (foxglove-sdk's per-client backlog), so a client that does not read holds nothing up;
+  the SDK does not count those drops: ``accounting`` says what the status can count instead.
 
 Latched channels (calibrations, /tf) are sent again to each new subscriber.
 """
@@ -26,6 +31,7 @@ from collections.abc import Callable
 from typing import Any
 
 from bighand_capture.calibration.file import Calibration
+from bighand_capture.live.accounting import ClientLedger, SdkOutboxReports
 from bighand_capture.live.settings import LiveConfig, LiveUnavailable
 from bighand_capture.recording import messages as M
 from bighand_capture.recording import schemas as S
@@ -69,7 +75,11 @@ class LiveServer:
         self.clock_ns = clock_ns
         self.offset_ns = time.time_ns() - clock_ns() if realtime_offset_ns is None else realtime_offset_ns
         self.queue: BoundedQueue[tuple[str, tuple]] = BoundedQueue("live", config.queue_items)
-        self.published: Counter[str] = Counter()  # messages handed to the server, per topic
+        self.published: Counter[str] = Counter()  # messages the live thread handed to the server, per topic
+        self.reused: Counter[str] = Counter()  # messages the recording's writer handed over (publish), per topic
+        self.wanted: frozenset[str] = frozenset()  # topics some client subscribed to (replaced, never mutated)
+        self.clients = ClientLedger(lambda t: self.published[t] + self.reused[t])
+        self.outbox_reports = SdkOutboxReports()
         self.invalid = 0  # items that could not be encoded (flagged in the log, counted)
         self.errors = 0  # publisher failures (logged with their traceback; the live thread goes on)
         self._encoders = {S.TOPIC_DEPTH_COMPRESSED: DepthEncoder(DEFAULT_CODEC), S.TOPIC_DEPTH: DepthEncoder("raw")}
@@ -79,6 +89,9 @@ class LiveServer:
         self._subs_lock = threading.Lock()
         self._resend: set[str] = set()  # latched topics a client just subscribed to
         self._stop = threading.Event()
+        self._handlers: dict[str, Callable[..., None]] = {
+            "depth": self._on_depth, "results": self._on_results, "status": self._on_status, "log": self._on_log,
+            "marker": self._on_marker}
         self._thread: threading.Thread | None = None
         self._server: Any = None
         self._channels: dict[str, Any] = {}
@@ -89,6 +102,7 @@ class LiveServer:
     def start(self) -> None:
         """Advertise the channels and listen on ``host:port``; raises LiveUnavailable when it cannot."""
         fg = _foxglove()
+        self.outbox_reports.install(fg)
         ctx = self._ctx = fg.Context()  # the service's own: channels of other contexts (tests, a second service) stay apart
         for topic in TOPICS:
             cls = S.message_class_for(topic)
@@ -119,38 +133,58 @@ class LiveServer:
             self._server = None
         for ch in self._channels.values():
             ch.close()
+        self.wanted = frozenset()
+        self.outbox_reports.remove()
 
     # -- ServerListener (foxglove-sdk calls these from its own threads) ----------------------------------
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         with self._subs_lock:
             self._subs.setdefault(channel.topic, set()).add(client.id)
+            self.wanted = frozenset(t for t, c in self._subs.items() if c)
             if channel.topic in LATCHED:
                 self._resend.add(channel.topic)
+        self.clients.subscribe(client.id, channel.topic)
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         with self._subs_lock:
             self._subs.get(channel.topic, set()).discard(client.id)
-
-    def _wanted(self, topics: tuple[str, ...]) -> bool:
-        subs = self._subs
-        return any(subs[t] for t in topics)
+            self.wanted = frozenset(t for t, c in self._subs.items() if c)
+        self.clients.unsubscribe(client.id, channel.topic)
 
     # -- hooks (capture threads; never block) ---------------------------------------------------------------
 
     def _put(self, kind: str, topics: tuple[str, ...], args: tuple) -> bool:
-        if not self._wanted(topics):
+        wanted = self.wanted
+        if not any(t in wanted for t in topics):
             return True  # nobody looks: nothing queued, nothing encoded
         return self.queue.put((kind, args))
 
-    def put_depth(self, frame: DepthFrame) -> bool:
-        """A depth frame from the camera reader (the array is not modified after; not copied)."""
-        return self._put("depth", DEPTH_TOPICS, (frame,))
+    def put_depth(self, frame: DepthFrame, fed: frozenset[str] = frozenset()) -> bool:
+        """A depth frame from the camera reader (the array is not modified after; not copied). ``fed``: the
+        topics the recording publishes for this frame itself (``publish``): not encoded again here."""
+        topics = DEPTH_TOPICS if not fed else tuple(t for t in DEPTH_TOPICS if t not in fed)
+        return self._put("depth", topics, (frame, fed))
 
-    def put_results(self, results: list[Any]) -> bool:
-        """The sync thread's results; the frame results feed /hand/annotation and /hand/skeleton."""
+    def put_results(self, results: list[Any], fed: frozenset[str] = frozenset()) -> bool:
+        """The sync thread's results; the frame results feed /hand/annotation and /hand/skeleton (``fed``:
+        those the recording publishes for these results itself)."""
+        topics = RESULT_TOPICS if not fed else tuple(t for t in RESULT_TOPICS if t not in fed)
+        wanted = self.wanted
+        if not any(t in wanted for t in topics):
+            return True
         frames = [r for r in results if isinstance(r, FrameResult)]
-        return self._put("results", RESULT_TOPICS, (frames,)) if frames else True
+        return self.queue.put(("results", (frames, fed))) if frames else True
+
+    def publish(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None:
+        """The recording writer's tap (its thread): the message it has just written, published as is, so
+        the live view does not encode it again. Never raises into the writer (logged and counted)."""
+        try:
+            self._channels[topic].log(bytes(data), log_time=log_time_ns)
+            self.reused[topic] += 1
+        except Exception:  # the recording must never fail for the live view
+            self.errors += 1
+            log.exception("live view: publishing the recording's %s message failed", topic)
 
     def put_status(self, status: dict[str, Any]) -> bool:
         """The service status snapshot (once per status interval)."""
@@ -183,7 +217,7 @@ class LiveServer:
 
     def _handle(self, kind: str, args: tuple) -> None:
         try:
-            getattr(self, f"_on_{kind}")(*args)
+            self._handlers[kind](*args)
         except ValueError as exc:  # a bad frame or annotation: flagged and counted, not sent
             self.invalid += 1
             log.warning("live view: invalid %s item not published: %s", kind, exc)
@@ -207,17 +241,17 @@ class LiveServer:
         if S.TOPIC_TF in topics:
             self._log(S.TOPIC_TF, M.transforms(t, [tracker_transform(cal)]), t)
 
-    def _on_depth(self, frame: DepthFrame) -> None:
+    def _on_depth(self, frame: DepthFrame, fed: frozenset[str]) -> None:
         if frame.depth.shape != (frame.height, frame.width):
             raise ValueError(f"depth frame {frame.sequence}: image {frame.depth.shape} is not "
                              f"({frame.height}, {frame.width})")
         capture_ns = frame.host_ns  # the recorder logs depth at arrival time too
         t = capture_ns + self.offset_ns
         ch = self._channels
-        if ch[S.TOPIC_DEPTH_COMPRESSED].has_sinks():
+        if S.TOPIC_DEPTH_COMPRESSED not in fed and ch[S.TOPIC_DEPTH_COMPRESSED].has_sinks():
             self._log(S.TOPIC_DEPTH_COMPRESSED, M.compressed_depth(self._encoders[S.TOPIC_DEPTH_COMPRESSED],
                                                                    frame, capture_ns), t)
-        if ch[S.TOPIC_DEPTH].has_sinks():
+        if S.TOPIC_DEPTH not in fed and ch[S.TOPIC_DEPTH].has_sinks():
             self._log(S.TOPIC_DEPTH, M.raw_depth(self._encoders[S.TOPIC_DEPTH], frame, t), t)
         due = self._next_preview_ns
         if ch[S.TOPIC_DEPTH_PREVIEW].has_sinks() and (due is None or capture_ns >= due):
@@ -226,9 +260,9 @@ class LiveServer:
             self._next_preview_ns = capture_ns + period if due is None else max(due + period, capture_ns - period)
             self._log(S.TOPIC_DEPTH_PREVIEW, M.depth_preview(frame, t, self.config.preview_downsample), t)
 
-    def _on_results(self, frames: list[FrameResult]) -> None:
-        annotation = self._channels[S.TOPIC_ANNOTATION].has_sinks()
-        skeleton = self._channels[S.TOPIC_SKELETON].has_sinks()
+    def _on_results(self, frames: list[FrameResult], fed: frozenset[str]) -> None:
+        annotation = S.TOPIC_ANNOTATION not in fed and self._channels[S.TOPIC_ANNOTATION].has_sinks()
+        skeleton = S.TOPIC_SKELETON not in fed and self._channels[S.TOPIC_SKELETON].has_sinks()
         for r in frames:
             ann = r.annotation
             ann.validate()
@@ -252,15 +286,24 @@ class LiveServer:
 
     def status(self) -> dict[str, Any]:
         """The ``live`` section of the service status: address, clients, subscriptions, what was sent and
-        dropped (``queue.overflow``: items the live thread could not take in time)."""
+        what was dropped, as far as it can be known (docs/OPERATIONS.md, "Live view"; live/accounting.py):
+        ``queue.overflow`` items the live thread could not take in time (exact); ``published`` messages
+        handed to the server per topic, ``reused`` of them the recording's own bytes; ``clients`` what was
+        offered to each; ``sdk_outbox_full_reports`` the SDK's slow-client reports per client address
+        (episodes of dropped messages, at most one per 30 s: the SDK counts no drops)."""
         with self._subs_lock:
             subs = {t: len(c) for t, c in self._subs.items() if c}
             clients = len(set().union(*self._subs.values()))
+        reused = dict(self.reused)
         return {
             "address": f"{self.config.host}:{self.port}",
             "subscribed_clients": clients,
             "subscriptions": subs,
-            "published": dict(self.published),
+            "published": dict(self.published + Counter(reused)),
+            "reused": reused,
+            "clients": self.clients.snapshot(),
+            "clients_gone": self.clients.clients_gone,
+            "sdk_outbox_full_reports": dict(self.outbox_reports.by_client),
             "queue": self.queue.stats(),
             "invalid": self.invalid,
             "errors": self.errors,

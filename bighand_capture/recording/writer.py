@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from itertools import chain, repeat
 from operator import attrgetter, is_
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
@@ -70,6 +70,19 @@ DEFAULT_COMPRESSION = (
 
 class DiskSpaceError(OSError):
     """Not enough free disk space to start (or go on) recording."""
+
+
+class MessageTap(Protocol):
+    """A second sink for depth and annotation messages the writer has just serialised (the live view).
+
+    ``wanted`` is the set of topics the tap wants now (read per message: one set lookup, nothing more
+    while nobody watches); ``publish`` is called in the writer thread with the bytes just written (a view
+    valid only during the call) and must neither block nor raise. So a frame is encoded once, for both.
+    """
+
+    wanted: frozenset[str]
+
+    def publish(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None: ...
 
 
 @dataclass(slots=True)
@@ -390,9 +403,11 @@ class RecordingWriter:
         open_file: Callable[[Path], Any] | None = None,
         on_chunk_flushed: Callable[[WriterStats], None] | None = None,
         disk_free_bytes: Callable[[Path], int] | None = None,
+        tap: MessageTap | None = None,
     ) -> None:
         self.config = config
         self.session = session
+        self._tap = tap
         self.stats = WriterStats()
         self._open_file = open_file or (lambda p: open(p, "wb", buffering=0))  # noqa: SIM115 - closed in _finish_file
         self._on_chunk_flushed = on_chunk_flushed
@@ -467,6 +482,15 @@ class RecordingWriter:
     @property
     def realtime_offset_ns(self) -> int:
         return self.session.realtime_offset_ns
+
+    @property
+    def tap_topics(self) -> frozenset[str]:
+        """The topics this writer hands its ``tap`` (the full-resolution depth in its codec, the
+        annotations, the skeletons when it writes them): what the tap need not encode itself."""
+        if self._tap is None:
+            return frozenset()
+        depth = S.TOPIC_DEPTH if self.config.depth_codec == "raw" else S.TOPIC_DEPTH_COMPRESSED
+        return frozenset((depth, S.TOPIC_ANNOTATION, *((S.TOPIC_SKELETON,) if self.config.skeleton else ())))
 
     # ------------------------------------------------------------------------------------ producers
     def _put(self, kind: str, payload: tuple) -> bool:
@@ -1004,10 +1028,10 @@ class RecordingWriter:
         )
         self._add(S.TOPIC_DEPTH_META, t, meta.SerializeToString())
         if codec == "raw":
-            self._add(S.TOPIC_DEPTH, t, M.raw_depth(self._encoder, frame, t))
+            self._add_and_tap(S.TOPIC_DEPTH, t, M.raw_depth(self._encoder, frame, t))
         else:
             # the payload is copied once, by mcap into the chunk (the view is not kept: not latched)
-            self._add(S.TOPIC_DEPTH_COMPRESSED, t, M.compressed_depth(self._encoder, frame, capture_ns))
+            self._add_and_tap(S.TOPIC_DEPTH_COMPRESSED, t, M.compressed_depth(self._encoder, frame, capture_ns))
             n = self.config.preview_every_n
             if n and self._depth_count % n == 0:
                 self._add(S.TOPIC_DEPTH_PREVIEW, t, M.depth_preview(frame, t, self.config.preview_downsample))
@@ -1056,9 +1080,16 @@ class RecordingWriter:
     def _on_annotation(self, ann: FrameAnnotation) -> None:
         t = self._epoch(ann.frame_capture_ns)
         self._last_capture_ns = ann.frame_capture_ns
-        self._add(S.TOPIC_ANNOTATION, t, S.annotation_to_proto(ann).SerializeToString())
+        self._add_and_tap(S.TOPIC_ANNOTATION, t, S.annotation_to_proto(ann).SerializeToString())
         if self.config.skeleton and ann.annotated:
-            self._add(S.TOPIC_SKELETON, t, S.skeleton_scene_bytes(ann, t))
+            self._add_and_tap(S.TOPIC_SKELETON, t, S.skeleton_scene_bytes(ann, t))
+
+    def _add_and_tap(self, topic: str, log_time: int, data: bytes | memoryview) -> None:
+        """Write ``data`` and hand the same bytes to the tap when it wants ``topic`` (encode once)."""
+        self._add(topic, log_time, data)
+        tap = self._tap
+        if tap is not None and topic in tap.wanted:
+            tap.publish(topic, log_time, data)
 
     def _on_clock_preroll(self, capture_ns: int, preroll: ClockPreroll) -> None:
         msg = S.preroll_to_proto(preroll)

@@ -147,6 +147,7 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
             fsync_interval_s=rc.fsync_interval_s, queue_capacity=config.queues.writer_messages,
             calibration=processor.calibration, attachments=attachments, devices=devices_info(), config=config.to_dict(),
             clock_ns=clock_ns, disk_free_bytes=disk_free_bytes, open_file=open_file,
+            live_tap=pipeline.live,  # the live view (or None), as it is when the recording starts
             realtime_offset_ns=None if world is None or world.pace == "realtime" else time.time_ns() - clock_ns(),
         )
 

@@ -105,6 +105,8 @@ class Recorder(Protocol):
     def status(self) -> dict[str, Any]: ...
     @property
     def error(self) -> str | None: ...
+    # live-view topics whose messages the recorder hands the live view itself (encoded once, for both)
+    live_topics: frozenset[str]
 
 
 RecorderFactory = Callable[[SessionInfo], Recorder]
@@ -443,13 +445,15 @@ class Pipeline:
             if e != thread.epoch:
                 item = thread.adopt_epoch(e, item)
             rec = self.recorder
+            recorded = False
             if rec is not None and e == self.raw_epoch:
                 if isinstance(item, TrackerChunk):
                     rec.put_tracker_raw(item)
                 else:
-                    rec.put_depth(item)
-            if not isinstance(item, TrackerChunk):
-                self.to_live("put_depth", item)
+                    recorded = rec.put_depth(item)
+            live = self.live
+            if live is not None and live.wanted and not isinstance(item, TrackerChunk):
+                live.put_depth(item, rec.live_topics if recorded else frozenset())
             ok = self.sync_in.put((e, item))
         if not ok:
             thread.stats.overflow += 1
@@ -556,18 +560,22 @@ class Pipeline:
                 lat.append(now - arrival)
         del lat[:-4096]
         rec = self.recorder
+        recorded = False
         if rec is not None and self._sync_epoch == self.results_epoch:  # not results of pre-recording items
-            rec.put_results(results)
+            recorded = rec.put_results(results)
             if self.protocol is not None:
                 self.protocol.observe(results, rec)
-        self.to_live("put_results", results)
+        live = self.live
+        if live is not None and live.wanted:
+            live.put_results(results, rec.live_topics if recorded and rec is not None else frozenset())
         if self.on_results is not None:
             self.on_results(results)
 
     def to_live(self, hook: str, *args: Any) -> None:
-        """Hand an item to the live view if it runs (its ``put_*`` never block: bounded, counted)."""
+        """Hand an item to the live view if it runs and a client subscribed to something (its ``put_*``
+        never block: bounded, counted); with no subscriber, one attribute test and nothing else."""
         live = self.live
-        if live is not None:
+        if live is not None and live.wanted:
             getattr(live, hook)(*args)
 
     # -- lifecycle --------------------------------------------------------------------------------------

@@ -23,7 +23,7 @@ from bighand_capture.calibration.file import Calibration
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.codecs import DEFAULT_CODEC
 from bighand_capture.recording.proto import ProtocolCoverage
-from bighand_capture.recording.writer import RecordingWriter, SessionInfo as WriterSession, Transform, WriterConfig
+from bighand_capture.recording.writer import MessageTap, RecordingWriter, SessionInfo as WriterSession, Transform, WriterConfig
 from bighand_capture.devices.sources import TrackerChunk
 from bighand_capture.service.processing import FrameResult, SampleBatch
 from bighand_capture.service.sessions import SessionInfo
@@ -71,7 +71,8 @@ class SessionRecorder:
                  queue_capacity: int, calibration: Calibration, attachments: list[tuple[str, str, bytes]],
                  devices: dict[str, str], config: dict[str, Any], clock_ns: Callable[[], int] = time.monotonic_ns,
                  realtime_offset_ns: int | None = None, disk_free_bytes: Callable[[Path], int] | None = None,
-                 open_file: Callable[[Path], Any] | None = None, depth_codec: str = DEFAULT_CODEC) -> None:
+                 open_file: Callable[[Path], Any] | None = None, depth_codec: str = DEFAULT_CODEC,
+                 live_tap: MessageTap | None = None) -> None:
         self.session = session
         self.clock_ns = clock_ns
         session.directory.mkdir(parents=True, exist_ok=True)
@@ -88,7 +89,9 @@ class SessionRecorder:
         wsess = WriterSession(realtime_offset_ns=offset, subject=session.subject, session=session.session,
                               mode=session.mode, software_version=__version__, devices=devices,
                               config=flatten(config), attachments=attachments)
-        self.writer = RecordingWriter(wcfg, wsess, disk_free_bytes=disk_free_bytes, open_file=open_file)
+        self.writer = RecordingWriter(wcfg, wsess, disk_free_bytes=disk_free_bytes, open_file=open_file, tap=live_tap)
+        # the live view's topics this recording publishes for it (the bytes it writes): the live view skips them
+        self.live_topics: frozenset[str] = self.writer.tap_topics
         self.writer.start()  # raises DiskSpaceError / OSError: the caller reports it to the operator
         now = clock_ns()
         session.files = [first]
