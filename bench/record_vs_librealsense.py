@@ -148,6 +148,22 @@ def run_ours(
     return c1 - c0, w1 - w0, path.stat().st_size
 
 
+def librealsense_cpu_ms_per_frame(rounds: int = 4, frames_per_round: int = FRAMES_PER_ROUND) -> float:
+    """librealsense's recorder alone on the real depth frames: process CPU ms per frame (after a warm-up).
+
+    For a same-run reference in another benchmark (bench/service.py): call it when nothing else of the
+    process runs, since it counts the whole process's CPU time.
+    """
+    frames = make_frames(frames_per_round * 2)
+    with tempfile.TemporaryDirectory() as d:
+        run_librealsense(frames[:5], str(Path(d) / "warm.db3"), 0)
+        cpu = 0.0
+        for r in range(rounds):
+            chunk = frames[(r % 2) * frames_per_round : (r % 2 + 1) * frames_per_round]
+            cpu += run_librealsense(chunk, str(Path(d) / f"rs{r}.db3"), r * frames_per_round)[0]
+    return cpu / (rounds * frames_per_round) * 1e3
+
+
 def main() -> None:
     frames = make_frames(FRAMES_PER_ROUND * 2)
     raw = sum(f.nbytes for f in frames[:FRAMES_PER_ROUND])

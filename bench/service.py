@@ -12,7 +12,14 @@ configured chunk compression, for ``--duration-s`` (a soak of several minutes by
   ``latency_ms_p99_steady``/``_max_steady``: the same without the frames within ``SEAM_MS`` of the mock's
   loop seam (every ~4 s the fixture restarts; at the seam the merger holds items up to its stall time,
   100 ms, and frames wait for coverage: 2-3 % of all frames, so they alone set the plain p99);
-- ``duration_s``: the measured span.
+- ``duration_s``: the measured span;
+- ``per_thread``: CPU cores per thread (the mock playback thread included: ``cpu_cores`` subtracts it);
+- ``floor_cores``: the floor measured in the same run after the service stopped (bench/floor.py: RVL
+  encode, tracker decode and IK of the same session alone, per second of it), ``overhead_ratio`` =
+  ``cpu_cores`` / ``floor_cores``;
+- ``librealsense_depth_only_cores``: librealsense's own recorder on real depth frames at 60 fps, measured
+  in the same run (bench/record_vs_librealsense.py's measurement; ``--no-librealsense`` skips it), and
+  ``ratio`` = ``cpu_cores`` / that (the issue-18 goal: <= 0.5).
 
 Prints one JSON object. The machine is shared: compare with care, and with the cores it has.
 """
@@ -33,6 +40,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+sys.path.insert(0, str(ROOT / "bench"))
+
+from floor import measure_floor  # noqa: E402
 
 from bighand_capture.checks.startup import run_checks  # noqa: E402
 from bighand_capture.service.config import load_config  # noqa: E402
@@ -84,6 +95,8 @@ def main() -> None:
     ap.add_argument("--rotate-s", type=float, default=None,
                     help="override recording.rotate_duration_s: mcap keeps one chunk index entry (~1.2 KB) per "
                          "40 ms chunk in memory until the file is finished, so RSS rises until each rotation")
+    ap.add_argument("--no-librealsense", action="store_true", help="skip the librealsense reference")
+    ap.add_argument("--fps", type=float, default=60.0, help="depth rate of the librealsense reference")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench-service-"))
     cfg = with_overrides(load_config(ROOT / "fixtures" / "demo" / "config.toml"), recording_dir=out / "rec",
@@ -153,7 +166,7 @@ def main() -> None:
         "frames_in_seams": int(len(arr) - steady.size) if len(arr) else 0,
         "duration_s": round(wall, 1),
         # per thread (includes the mock playback thread(s), which cpu_cores subtracts)
-        "thread_cpu_cores": {k: round((v - th0.get(k, 0.0)) / wall, 4) for k, v in sorted(th1.items())},
+        "per_thread": {k: round((v - th0.get(k, 0.0)) / wall, 4) for k, v in sorted(th1.items())},
         "frames": st["sync"]["frames"],
         "paired": st["sync"]["paired"],
         "writer_overflow": st["recording"].get("overflow", 0) if st["recording"].get("active") else None,
@@ -162,6 +175,17 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "load_avg_1m": round(os.getloadavg()[0], 2),
     }
+    # the references, measured now that the service has stopped (this process runs nothing else)
+    floor = measure_floor(ROOT / "fixtures" / "demo" / "session.mcap", ROOT / "fixtures" / "demo" / "config.toml")
+    result["floor_cores"] = floor["floor_cores"]
+    result["floor_parts"] = floor["parts"]
+    result["overhead_ratio"] = round(result["cpu_cores"] / floor["floor_cores"], 2)
+    if not args.no_librealsense:
+        from record_vs_librealsense import librealsense_cpu_ms_per_frame
+
+        rs_cores = librealsense_cpu_ms_per_frame() * args.fps / 1000.0
+        result["librealsense_depth_only_cores"] = round(rs_cores, 4)
+        result["ratio"] = round(result["cpu_cores"] / rs_cores, 3)
     print(json.dumps(result))
 
 
