@@ -12,6 +12,7 @@ re-annotated without a new capture.
 from __future__ import annotations
 
 import heapq
+import math
 import logging
 import time
 import tomllib
@@ -231,14 +232,16 @@ def _config_toml(reader: RecordingReader, config_path: Path | None, sync_mode: s
 def _output_session(reader: RecordingReader, inp: Path, cfg: Config, *, config_path: Path | None,
                     sync_mode: str, hand: Path | None, calibration: Path | None, shape: HandShape,
                     calib: Calibration, conventions: dict[int, tuple[QuaternionConvention, MatrixConvention]],
-                    ) -> SessionInfo:
+                    recorded_names: dict[str, str] | None = None) -> SessionInfo:
     """The session metadata and attachments of the output: as complete as a recorded file's.
 
     Subject, session, mode, realtime offset and ``device.*`` come from the input, with the orientation
     conventions replay read each unit with (``device.tracker.unitN.*``, FORMAT.md); ``config.*`` is the
     configuration replay ran with (flattened as the recorder does) plus ``replay.*`` (what was re-run,
     from what); the attachments are the config, hand model and calibration it ran with, and every other
-    attachment of the input. So the output replays again, to the same annotations.
+    attachment of the input. So the output replays again, to the same annotations. ``recorded_names``
+    (keys ``source``, ``hand``, ``calibration``) names the files as the caller knows them (a URL fetched to
+    a scratch copy), so the output does not depend on where a worker staged its inputs.
     """
     from bighand_capture.service.recorder import flatten
 
@@ -249,6 +252,8 @@ def _output_session(reader: RecordingReader, inp: Path, cfg: Config, *, config_p
         config["source"] = info.config["source"]
     config.update({"replay.source": str(inp), "replay.sync_mode": sync_mode,
                    "replay.hand": str(hand or "attachment"), "replay.calibration": str(calibration or "attachment")})
+    for key, name in (recorded_names or {}).items():
+        config[f"replay.{key}"] = name
     ran_with = {"config.toml": _config_toml(reader, config_path, sync_mode, cfg.sync.mode),
                 "hand.toml": shape.to_toml().encode(), "calibration.toml": calib.to_toml().encode()}
     others = [(name, "application/octet-stream", data) for name, data in reader.attachments.items()
@@ -281,11 +286,13 @@ def _attachment_or_file(reader: RecordingReader, name: str, override: Path | Non
 def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: Path | None = None,
                      calibration: Path | None = None, sync_mode: str | None = None, config: Path | None = None,
                      compression: str = "lz4", quaternion_convention: str | None = None,
-                     matrix_convention: str | None = None) -> ReplayResult:
+                     matrix_convention: str | None = None, recorded_names: dict[str, str] | None = None,
+                     ) -> ReplayResult:
     """Re-run decode, timing, sync and IK on ``input_path``'s raw channels; write ``output_path``.
 
     ``quaternion_convention`` / ``matrix_convention`` override how the units' orientation words are read
-    (a file recorded before the conventions were settled: re-annotate it with the right one)."""
+    (a file recorded before the conventions were settled: re-annotate it with the right one).
+    ``recorded_names``: see ``_output_session``."""
     inp = Path(input_path)
     out = Path(output_path)
     if out.resolve() == inp.resolve():
@@ -317,9 +324,13 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                                  quaternion_convention=conventions[u][0], matrix_convention=conventions[u][1])
                 for u in range(n_units)}
     writer = _PassthroughWriter(
-        WriterConfig(path=out, chunk_compression=compression, min_free_bytes=0, queue_max_items=1 << 20),
+        # chunks closed by size alone, never by wall time: an offline output has no crash-loss bound to keep,
+        # and its bytes then depend only on its input (the dataset build compares outputs by content hash)
+        WriterConfig(path=out, chunk_compression=compression, min_free_bytes=0, queue_max_items=1 << 20,
+                     chunk_max_duration_ms=math.inf),
         _output_session(reader, inp, cfg, config_path=config, sync_mode=settings.sync_mode, hand=hand,
-                        calibration=calibration, shape=shape, calib=calib, conventions=conventions),
+                        calibration=calibration, shape=shape, calib=calib, conventions=conventions,
+                        recorded_names=recorded_names),
     )
     merger = ArrivalMerger(n_units + 1)
     frames = annotated = reads = prerolls = 0

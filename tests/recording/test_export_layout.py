@@ -159,14 +159,14 @@ def test_a_file_that_cannot_be_read_leaves_no_folder(
     assert not out.exists()  # refused before anything was made, not even DIR
 
 
-def test_cli_prints_the_summary_after_the_bars_in_short_lines(
+def test_cli_prints_each_file_as_it_ends_in_short_lines_and_one_bar(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     src = tmp_path / "t.mcap"
     write_session(src, n_frames=12)
     assert cli_main(["export", str(src), "-o", str(tmp_path / "ds"), "--jobs", "1"]) == 0
     out = capsys.readouterr().out
-    assert out.index("100%") < out.index("frames exported")
+    assert out.count("100%") == 1 and "12/12 frames" in out  # one bar for the job, in depth frames
     for line in out[out.index("frames exported"):].splitlines():
         assert len(line) <= 80, line  # each phrase whole: no terminal wraps it mid-phrase
     assert "left out: 3 with invalid joints, 2 rejected by sync," in out
