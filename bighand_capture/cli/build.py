@@ -140,7 +140,8 @@ def run_build(kind: str, locations: list[str], out: str, *, jobs: int, use_ray: 
     else:
         from bighand_capture.protocol.exporting import write_export_manifests  # capture-protocol coverage
 
-        coverage = write_export_manifests(sorted(Path(x) for x in locations), out_path)  # any input order
+        local = sorted(p for x in locations if (p := storage.local_path(x)) is not None)  # any input order
+        coverage = write_export_manifests(local, out_path)
     doc = runner.write_dataset_manifest(out, kind, results, coverage, note)
     if failures:
         raise CliError(f"{kind} failed for: " + "; ".join(failures))

@@ -443,18 +443,37 @@ class RecordingWriter:
         self._handlers: dict[str, Callable[..., None]] = {}  # item kind -> bound _on_<kind>
 
     # ------------------------------------------------------------------------------------ lifecycle
+    def start_bytes(self) -> int:
+        """Free bytes a recording needs to start on top of ``min_free_bytes``: its file's start (header,
+        session metadata, attachments) and one whole chunk (``chunk_max_bytes``), so that at least its
+        first chunk is written."""
+        attachments = sum(len(name) + len(media) + len(data) + 64 for name, media, data in self.session.attachments)
+        return 64 * 1024 + attachments + self.config.chunk_max_bytes
+
     def start(self) -> None:
-        """Check free space, open the first file, start the writer thread."""
+        """Check free space, open the first file, start the writer thread.
+
+        Refused (DiskSpaceError) when the disk lacks ``min_free_bytes`` plus ``start_bytes()``, also with a
+        minimum of 0; the file's start is written through at once, and a start that cannot be written
+        (ENOSPC, EIO) raises with no file left behind."""
         directory = self.config.path.parent
         directory.mkdir(parents=True, exist_ok=True)
         free = self._disk_free(directory)
-        if free < self.config.min_free_bytes:
+        need = self.start_bytes()
+        if free < self.config.min_free_bytes + need:
             raise DiskSpaceError(
-                f"not starting the recording: {free / 1e9:.2f} GB free on {directory}, "
-                f"less than the configured minimum {self.config.min_free_bytes / 1e9:.2f} GB"
+                f"not starting the recording: {free / 1e6:.1f} MB free on {directory}; it needs the "
+                f"configured minimum {self.config.min_free_bytes / 1e6:.1f} MB (recording.min_free_disk_mb) "
+                f"plus {need / 1e6:.1f} MB for the file's start and its first chunk"
             )
         warm_up_codecs()  # JIT before the first live frame, not during it
         self._open_next_file(first_capture_ns=None)
+        try:
+            self._buffered.flush()  # the header and metadata reach the disk now: a full disk says so here
+        except OSError as exc:
+            self._abandon_first_file()
+            raise OSError(exc.errno, f"not starting the recording: cannot write {self.config.path}: "
+                                     f"{exc.strerror or exc}") from None
         self._thread = threading.Thread(
             target=self._run, name="mcap-writer", daemon=True
         )
@@ -720,6 +739,10 @@ class RecordingWriter:
         log.error("recording stopped: %s", reason)
         self.stats.stop_reason = reason
         self._stopped.set()
+        self._drop_file()
+
+    def _drop_file(self) -> None:
+        """Close the open file after a failed write, discarding what its buffer still holds."""
         if self._file is not None:
             self._file.abandon()
             try:
@@ -728,6 +751,13 @@ class RecordingWriter:
                 pass
         self._mcap = None
         self._file = None
+
+    def _abandon_first_file(self) -> None:
+        """The first file could not even be started: close it and remove it (it holds no data)."""
+        path = rotated_path(self.config.path, self._file_index)
+        self._drop_file()
+        self.stats.files.remove(path)
+        path.unlink(missing_ok=True)
 
     # ------------------------------------------------------------------------------------ file handling
     def _open_next_file(self, first_capture_ns: int | None) -> None:

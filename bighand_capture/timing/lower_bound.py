@@ -70,10 +70,14 @@ class ClockStatus:
     jumps: int  # clock jumps detected (arrival inconsistent with the line by more than the threshold)
 
 
-def _lower_hull(xs: list[float], rs: list[float]) -> list[int]:
-    """Indices of the lower convex hull of points sorted by x (Andrew's monotone chain, lower half)."""
-    hull: list[int] = []
-    for i in range(len(xs)):
+def _lower_hull(xs: list[float], rs: list[float], start: int = 0, stop: int | None = None,
+                hull: list[int] | None = None) -> list[int]:
+    """Indices of the lower convex hull of points sorted by x (Andrew's monotone chain, lower half).
+
+    ``start``/``stop``: only the points in that index range; ``hull``: a chain to continue (the hull of
+    the points before ``start``, extended in place by the points from ``start`` on)."""
+    hull = [] if hull is None else hull
+    for i in range(start, len(xs) if stop is None else stop):
         xi = xs[i]
         ri = rs[i]
         while len(hull) >= 2:
@@ -216,8 +220,13 @@ class LowerBoundLine(_LineReadout):
         self._x0 = 0.0  # device-time origin of the segment (caller units, ns)
         self._y0 = 0  # host-time origin of the segment (int ns)
         self._c = 0.0  # line: r(x) = c + b * x, with r = (y - y0) - (x - x0)
-        self._bins_x: deque[float] = deque()
-        self._bins_r: deque[float] = deque()
+        # per-bin minima of the window (lists: the oldest leaves with a del, the hull indexes them)
+        self._bins_x: list[float] = []
+        self._bins_r: list[float] = []
+        # the lower hull of the bins (indices into them), kept across bins: a new bin extends the chain,
+        # a bin leaving the window only redoes the chain up to the next hull vertex (every other vertex
+        # stays one: removing points of a hull keeps its remaining vertices). None: rebuild at the refit
+        self._hull: list[int] | None = []
         # raw window points (only for fit="envelope_mle")
         self._pts_x: deque[float] = deque()
         self._pts_r: deque[float] = deque()
@@ -228,6 +237,9 @@ class LowerBoundLine(_LineReadout):
         self._last_x = 0.0
         self._late_since: int | None = None
         self._excess_ns = math.inf
+        # (b, c) of the newest refit whose median excess (status only) is not computed yet: it is worked
+        # out when read, or before the bins change (the same numbers as computing it at every refit)
+        self._excess_line: tuple[float, float] | None = None
         self._locked = False
 
     def reset(self, *, keep_drift: bool = True) -> None:
@@ -286,7 +298,9 @@ class LowerBoundLine(_LineReadout):
                 # an offset step (the latency floor dropped, or the device time skipped ahead): shift the
                 # window's minima with the line, or the hull would join old and new floors into a false
                 # drift and the line would err by up to the step for a whole window
-                self._bins_r = deque(r + d for r in self._bins_r)
+                self._settle_excess(len(self._bins_r))
+                self._bins_r = [r + d for r in self._bins_r]
+                self._hull = None  # shifted values: rebuild the hull (exactly as from scratch)
                 self._pts_r = deque(r + d for r in self._pts_r)
                 if self._bin_r != math.inf:
                     self._bin_r += d
@@ -311,13 +325,31 @@ class LowerBoundLine(_LineReadout):
     def _close_bin(self) -> None:
         if self._bin_r == math.inf:
             return
-        self._bins_x.append(self._bin_x)
-        self._bins_r.append(self._bin_r)
+        bx, br = self._bins_x, self._bins_r
+        bx.append(self._bin_x)
+        br.append(self._bin_r)
         self._bin_r = math.inf
         horizon = self._bin_x - self.window_ns
-        while self._bins_x and (self._bins_x[0] < horizon or len(self._bins_x) > self.max_bins):
-            self._bins_x.popleft()
-            self._bins_r.popleft()
+        cut = 0
+        while cut < len(bx) and (bx[cut] < horizon or len(bx) - cut > self.max_bins):
+            cut += 1
+        if cut and len(bx) - cut <= 1:
+            self._settle_excess(len(bx) - 1)  # the refit keeps the old figure (see _refit), from the old bins
+        hull = self._hull
+        if hull is not None:
+            _lower_hull(bx, br, len(bx) - 1, hull=hull)
+        if cut:
+            del bx[:cut], br[:cut]
+            if hull is not None:
+                # the surviving vertices stay vertices; only the chain up to the first of them is redone
+                k = 0
+                while k < len(hull) and hull[k] < cut:
+                    k += 1
+                if k < len(hull):
+                    first = hull[k] - cut
+                    self._hull = _lower_hull(bx, br, 0, first + 1) + [h - cut for h in hull[k + 1:]]
+                else:
+                    self._hull = None
         px, pr = self._pts_x, self._pts_r
         while px and (px[0] < horizon or len(px) > self.max_points):
             px.popleft()
@@ -328,13 +360,15 @@ class LowerBoundLine(_LineReadout):
         n = len(self._bins_x)
         if n == 0:
             return
-        xs = list(self._bins_x)
-        rs = list(self._bins_r)
+        xs = self._bins_x
+        rs = self._bins_r
         if n == 1:
             # one minimum: keep the drift, pass the line through it unless it is already lower
             self._c = min(self._c, rs[0] - self._b * xs[0])
             return
-        hull = _lower_hull(xs, rs)
+        hull = self._hull
+        if hull is None:
+            hull = self._hull = _lower_hull(xs, rs)
         xm = xs[0] + self.support_fraction * (xs[-1] - xs[0])
         b = self._b
         c = self._c
@@ -360,13 +394,22 @@ class LowerBoundLine(_LineReadout):
         self._b = b
         self._c = c
         span = xs[-1] - xs[0]
-        excess = sorted(rs[t] - (c + b * xs[t]) for t in range(n))
-        self._excess_ns = excess[n // 2]
+        self._excess_line = (b, c)
         need = self.relock_span_ns if self._drift_known else self.lock_span_ns
         if span >= need and n >= 4:
             if not self._locked:
                 self._locked = True
             self._drift_known = True
+
+    def _settle_excess(self, n: int) -> None:
+        """Work out the pending median excess of the newest refit over its ``n`` bins (the first ``n``)."""
+        if self._excess_line is None:
+            return
+        b, c = self._excess_line
+        self._excess_line = None
+        xs, rs = self._bins_x, self._bins_r
+        excess = sorted(rs[t] - (c + b * xs[t]) for t in range(n))
+        self._excess_ns = excess[n // 2]
 
     def _envelope_fit(self, b_hull: float, c_hull: float) -> tuple[float, float]:
         """Refine the hull line (b, c) by the gamma-excess likelihood over the raw window points.
@@ -439,6 +482,7 @@ class LowerBoundLine(_LineReadout):
             return ClockStatus(0, 0.0, math.inf, False, self.points, self.segments, self.jumps)
         x = self._x0 + self._last_x
         off = round(self.predict(x) - x) - latency_ns
+        self._settle_excess(len(self._bins_x))
         unc = self._excess_ns if self._excess_ns != math.inf else math.inf
         return ClockStatus(int(off), self.drift_ppm, unc, self._locked, self.points, self.segments, self.jumps)
 

@@ -489,6 +489,32 @@ def test_disk_full_stops_with_reason_and_file_stays_recoverable(tmp_path: Path) 
     assert durable_at and sum(report.messages_recovered.values()) >= durable_at[-1]
 
 
+def test_a_start_on_a_full_disk_is_refused_even_with_no_minimum(tmp_path: Path) -> None:
+    """min_free_disk_mb = 0 still needs room for the file's start and one chunk; nothing is left behind."""
+    path = tmp_path / "zero.mcap"
+    w = RecordingWriter(WriterConfig(path, min_free_bytes=0, chunk_max_bytes=1 << 20), SessionInfo(0),
+                        disk_free_bytes=lambda d: 512 * 1024)
+    with pytest.raises(DiskSpaceError, match="first chunk") as err:
+        w.start()
+    assert "min_free_disk_mb" in str(err.value)
+    assert not path.exists()
+    ok = RecordingWriter(WriterConfig(tmp_path / "ok.mcap", min_free_bytes=0, chunk_max_bytes=1 << 20),
+                         SessionInfo(OFFSET_NS), disk_free_bytes=lambda d: w.start_bytes() + 1)
+    ok.start()
+    assert ok.close().stop_reason == ""
+
+
+def test_a_start_that_cannot_be_written_raises_and_leaves_no_file(tmp_path: Path) -> None:
+    """The disk reports room but the first write fails (ENOSPC): the start says so, no 0-byte file stays."""
+    path = tmp_path / "enospc.mcap"
+    w = RecordingWriter(WriterConfig(path, min_free_bytes=0), SessionInfo(OFFSET_NS),
+                        open_file=lambda p: FailingFile(p, 0))
+    with pytest.raises(OSError, match="not starting the recording: cannot write") as err:
+        w.start()
+    assert err.value.errno == errno.ENOSPC
+    assert not path.exists()
+
+
 def test_free_disk_check_before_and_during_recording(tmp_path: Path) -> None:
     low = lambda d: 1_000
     with pytest.raises(DiskSpaceError, match="free"):

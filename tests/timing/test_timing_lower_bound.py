@@ -150,3 +150,29 @@ def test_envelope_fit_window_keeps_at_most_max_points():
 def test_bad_fit_parameters_are_named(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         LowerBoundLine(**kwargs)
+
+
+def test_kept_hull_is_the_hull_of_the_window_at_every_bin():
+    """The hull kept across bins (extended per bin, redone only up to its first surviving vertex when
+    bins leave the window, rebuilt after an offset step) equals the monotone chain of the window's bins
+    from scratch, through window slides, a gap longer than the window, offset steps and jumps."""
+    from bighand_capture.timing.lower_bound import _lower_hull
+
+    rng = np.random.default_rng(7)
+    line = LowerBoundLine(window_ns=4_000_000_000, bin_ns=100_000_000)
+    x, off, checked, seen_bins = 0.0, 1_000_000_000, 0, 0
+    for i in range(30_000):
+        x += 1e9 / 720
+        if i == 12_000:
+            x += 9e9  # a gap: every bin leaves the window at once
+        if i in (6_000, 20_000):
+            off -= 300_000  # offset steps (the bins are shifted: the hull is rebuilt)
+        if i == 25_000:
+            off -= 9_000_000  # a jump: the line re-seeds
+        line.add(x, int(off + x * (1 + 40e-6) + rng.exponential(300_000)))
+        if len(line._bins_x) != seen_bins or i % 500 == 0:
+            seen_bins = len(line._bins_x)
+            if line._hull is not None:
+                assert line._hull == _lower_hull(line._bins_x, line._bins_r)
+                checked += 1
+    assert checked > 200 and line.steps == 2 and line.jumps == 1
