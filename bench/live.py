@@ -1,13 +1,20 @@
 """CPU of the live view (Foxglove WebSocket server) on the running service, in one run on the mock devices.
 
 The service runs on the mock devices playing fixtures/demo/session.mcap in a loop at real-time pace (60 fps
-depth, 6 x 720 Hz tracker), not recording. Phases of ``--phase-s`` each, one after the other in this
-process: ``off`` (no live server), ``idle`` (server listening, no client), ``one_client`` (one client
-subscribed to every channel, full-resolution depth included), ``one_client_layout`` (one client subscribed
-to what the shipped layout shows: preview + its calibration, skeleton, tf, status, log). The client is
-another process (tests/live/fgclient.py, the wire protocol), so its own CPU is not counted.
+depth, 6 x 720 Hz tracker). Phases of ``--phase-s`` each, one after the other in this process:
 
-Reported, per phase:
+- not recording: ``off`` (no live server), ``idle`` (server listening, no client), ``one_client`` (one
+  client subscribed to every channel, full-resolution depth both as RVL and as foxglove.RawImage),
+  ``one_client_layout`` (one client subscribed to what the shipped layout reads:
+  bighand_capture/live/layout.py on foxglove/bighand-layout.json);
+- recording (RVL, the default): ``off_recording`` (no live server) then, with the live server,
+  ``one_client_recording`` and ``one_client_layout_recording``: the recording's writer hands the live
+  view the depth, annotation and skeleton bytes it wrote, so they are not encoded twice.
+
+The client is another process (tests/live/fgclient.py, the wire protocol), so its own CPU is not counted.
+
+Reported, per phase (``ratio_to_off``: the phase's ``cpu_cores`` over its baseline's, ``off`` or
+``off_recording``, measured minutes apart in this run: the figure to compare across runs):
 
 - ``cpu_cores``: the service process's CPU time / wall time, minus the mock playback thread (the simulated
   hardware, as bench/service.py); the difference between phases is the live view's cost, within the
@@ -15,7 +22,8 @@ Reported, per phase:
 - ``live_cpu_cores``: CPU of the threads the live view adds (its publisher thread and foxglove-sdk's
   native server threads, read per thread from /proc/self/task): the figure the <= 0.03 core target is
   about, not blurred by the other threads' noise (the hooks in the capture threads, a queue put per
-  item only while a client subscribed, are not in it);
+  item only while a client subscribed, and, while recording, the writer thread's hand-over of its bytes
+  are not in it: ``live_cost_cores`` = ``cpu_cores`` - the baseline's has them, with the noise);
 - ``frames_to_client_per_s`` (client phases): full-resolution depth frames the client received per second,
   and ``messages_per_s`` per topic.
 
@@ -27,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -40,6 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.service import cpu_s  # noqa: E402
+from bighand_capture.live.layout import layout_topics  # noqa: E402
 from bighand_capture.live.server import TOPICS, LiveServer  # noqa: E402
 from bighand_capture.live.settings import LiveConfig  # noqa: E402
 from bighand_capture.recording import schemas as S  # noqa: E402
@@ -47,8 +57,9 @@ from bighand_capture.checks.startup import run_checks  # noqa: E402
 from bighand_capture.service.config import load_config  # noqa: E402
 from bighand_capture.service.factory import build_service, with_overrides  # noqa: E402
 
-LAYOUT_TOPICS = [S.TOPIC_DEPTH_PREVIEW, S.TOPIC_DEPTH_PREVIEW_CALIBRATION, S.TOPIC_SKELETON, S.TOPIC_TF,
-                 S.TOPIC_STATUS, S.TOPIC_LOG]
+LAYOUT_TOPICS = layout_topics()
+BASELINE = {"idle": "off", "one_client": "off", "one_client_layout": "off", "one_client_recording": "off_recording",
+            "one_client_layout_recording": "off_recording"}
 
 CLIENT = textwrap.dedent("""
     import json, sys, time
@@ -98,6 +109,11 @@ def main() -> None:
     svc, p = built.service, built.pipeline
     python_tids = set()  # every thread of the service before the live view: what is not the live view's
 
+    def record_start(session: str) -> None:
+        svc.record_start("bench", session, "schemed", force=True)
+        # the recording's own threads (its writer) are the service's, not the live view's
+        python_tids.update(t.native_id for t in threading.enumerate() if t.name != "live")
+
     results: dict[str, dict] = {}
 
     def phase(name: str, client_topics: list[str] | None = None) -> None:
@@ -135,6 +151,9 @@ def main() -> None:
         time.sleep(args.warmup_s)
         python_tids.update(task_cpu_s())
         phase("off")
+        record_start("off")  # a recording with no live view
+        phase("off_recording")
+        p.stop_recording("bench phase over")
         live = LiveServer(replace(cfg.live, enabled=True, port=0), lambda: built.processor.calibration,
                           clock_ns=p.clock_ns)
         live.start()
@@ -143,16 +162,31 @@ def main() -> None:
         phase("one_client", list(TOPICS))
         phase("one_client_layout", LAYOUT_TOPICS)
         st = svc.status()
+        record_start("live")  # its writer hands the live view its bytes
+        phase("one_client_recording", list(TOPICS))
+        phase("one_client_layout_recording", LAYOUT_TOPICS)
+        st_rec = svc.status()
+        p.stop_recording("bench over")
     finally:
         svc.shutdown()  # stops the live server with the pipeline
-    devices = {d["name"]: {"drops": d["drops"], "overflow": d["overflow"]} for d in st["devices"]}
+        shutil.rmtree(out, ignore_errors=True)  # ~9 MB/s of recording
+    for name, base in BASELINE.items():
+        r, b = results[name], results[base]
+        r["ratio_to_off"] = round(r["cpu_cores"] / b["cpu_cores"], 3)
+        r["live_cost_cores"] = round(r["cpu_cores"] - b["cpu_cores"], 4)
+    devices = {d["name"]: {"drops": d["drops"], "overflow": d["overflow"]} for d in st_rec["devices"]}
     print(json.dumps({
         "cpu_cores": {k: v["cpu_cores"] for k, v in results.items()},
+        "ratio_to_off": {k: results[k]["ratio_to_off"] for k in BASELINE},
+        "live_cost_cores": {k: results[k]["live_cost_cores"] for k in BASELINE},
         "live_cpu_cores": {k: v["live_cpu_cores"] for k, v in results.items()},
         "frames_to_client_per_s": results["one_client"]["frames_to_client_per_s"],
+        "layout_topics": LAYOUT_TOPICS,
         "phases": results,
         "live_status": st["live"],
-        "capture": {"devices": devices, "sync_overflow": st["queues"]["sync"]["overflow"]},
+        "live_status_recording": st_rec["live"],
+        "recording_dropped": st_rec.get("recording", {}).get("dropped"),
+        "capture": {"devices": devices, "sync_overflow": st_rec["queues"]["sync"]["overflow"]},
         "phase_s": args.phase_s,
         "cpu_count": os.cpu_count(),
         "load_avg_1m": round(os.getloadavg()[0], 2),
