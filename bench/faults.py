@@ -19,8 +19,11 @@ processes on hostile copies of fixtures/demo/session.mcap):
   seeded random values), with and without the summary; data lost = messages beyond the corrupted chunk's.
 - ``truncation``: the file cut at seeded random offsets; data lost = messages beyond the cut chunk's.
 
-Not covered here (not fixed on this branch): kill -9 loss vs the chunk interval (item 9), hardware-path
-faults (items 2, 6, 11: the trakSTAR driver). Prints one JSON object.
+- ``kill9``: the service recording from mock devices at live pace, killed with SIGKILL at seeded random
+  instants (bench/kill9.py); data lost per device channel vs ``recording.chunk_max_duration_ms``, and the
+  capture span of every chunk written; ``verdict`` says whether every trial kept the bound.
+
+Not covered here: hardware-path faults (items 2, 6, 11: the trakSTAR driver). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ from mcap.records import Message  # noqa: E402
 from bighand_capture.recording.reader import scan_records  # noqa: E402
 from bighand_capture.recording.recover import recover_file  # noqa: E402
 from bighand_capture.control.socket_protocol import MAX_CONNECTIONS, ControlClient, ControlClientError, ControlServer  # noqa: E402
+from kill9 import kill9  # noqa: E402  (bench/kill9.py, beside this file)
+
 from bighand_capture.sim.faults import (  # noqa: E402
     GatedHandler,
     bad_messages,
@@ -251,8 +256,11 @@ def corrupt_and_truncate(tmp: Path, trials: int, seed: int) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=10, help="corrupt-length and truncation trials each")
+    ap.add_argument("--kill9-trials", type=int, default=10, help="kill -9 trials (about 10 s each)")
     ap.add_argument("--seed", type=int, default=14)
     args = ap.parse_args()
+    if args.trials < 0 or args.kill9_trials < 0:
+        ap.error("--trials and --kill9-trials must be >= 0")
     logging.basicConfig(level=logging.CRITICAL)
     with tempfile.TemporaryDirectory(prefix="bighand-faults-") as d:
         tmp = Path(d)
@@ -260,6 +268,7 @@ def main() -> None:
         result |= control_faults(tmp)
         result["memory_bombs"] = memory_bombs(tmp)
         result |= corrupt_and_truncate(tmp, args.trials, args.seed)
+        result["kill9"] = kill9(tmp, args.kill9_trials, args.seed)
     result["lockouts"] = sum(v.get("lockouts", 0) for v in result.values() if isinstance(v, dict))
     print(json.dumps(result, indent=1))
 

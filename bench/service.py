@@ -14,6 +14,13 @@ configured chunk compression, for ``--duration-s`` (a soak of several minutes by
   100 ms, and frames wait for coverage: 2-3 % of all frames, so they alone set the plain p99);
 - ``duration_s``: the measured span.
 
+With ``--soak`` (issue 14 item 12: an hour at live pace with 60 s rotation) it also reports ``soak``: RSS
+and CPU per minute, every status alert seen at the 1 s ticks (a false alarm is any alert: the mock devices
+are healthy throughout), and whether every recorded file is finished and indexed (a summary with a chunk
+index the plain mcap reader opens). The soak's command (not run in review sessions: it takes the hour)::
+
+    PYTHONPATH=$PWD python bench/service.py --soak --duration-s 3600 --rotate-s 60 > bench/results/soak.json
+
 Prints one JSON object. The machine is shared: compare with care, and with the cores it has.
 """
 
@@ -28,6 +35,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -80,6 +88,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration-s", type=float, default=300.0)
     ap.add_argument("--warmup-s", type=float, default=10.0)
+    ap.add_argument("--soak", action="store_true", help="also report alerts, per-minute RSS/CPU and file integrity")
     ap.add_argument("--compression", default=None, help="override recording.compression")
     ap.add_argument("--rotate-s", type=float, default=None,
                     help="override recording.rotate_duration_s: mcap keeps one chunk index entry (~1.2 KB) per "
@@ -115,11 +124,27 @@ def main() -> None:
         th0 = thread_cpu_s()
         rss_samples = []
         n_arr0 = len(arrivals)
+        alerts_seen: dict[str, dict[str, Any]] = {}  # key -> first message, level, ticks it was up
+        per_min: list[dict[str, float]] = []
+        minute_cpu, minute_t = cpu_s(), t0
         while time.monotonic() - t0 < args.duration_s:
             time.sleep(1.0)
             svc.tick()  # what the service's main loop does
             lat.extend(x / 1e6 for x in p.latency_ns_window[-60:])
             rss_samples.append(rss_mb())
+            if args.soak:
+                for a in svc.status()["alerts"]:
+                    seen = alerts_seen.setdefault(a["key"], {"level": a["level"], "first_message": a["message"],
+                                                             "first_at_s": round(time.monotonic() - t0, 1),
+                                                             "ticks": 0})
+                    seen["ticks"] += 1
+                if time.monotonic() - minute_t >= 60.0:
+                    c, now = cpu_s(), time.monotonic()
+                    per_min.append({"t_s": round(now - t0), "rss_mb": round(rss_samples[-1], 1),
+                                    "cpu_cores_incl_mock": round((c - minute_cpu) / (now - minute_t), 4),
+                                    "latency_ms_p99": round(float(np.percentile(lat[-3600:], 99)), 1) if lat else None,
+                                    "load_avg_1m": round(os.getloadavg()[0], 2)})
+                    minute_cpu, minute_t = c, now
         wall = time.monotonic() - t0
         th1 = thread_cpu_s()
         cpu, mock = cpu_s() - cpu0, built.world.cpu_s - mock0
@@ -162,7 +187,23 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "load_avg_1m": round(os.getloadavg()[0], 2),
     }
+    if args.soak:
+        files = sorted((out / "rec").rglob("*.mcap"))
+        bad = [f.name for f in files if not _finished_and_indexed(f)]
+        result["soak"] = {"files": len(files), "files_not_finished_or_indexed": bad, "alerts": alerts_seen,
+                          "false_alarms": len(alerts_seen), "per_minute": per_min}
     print(json.dumps(result))
+
+
+def _finished_and_indexed(path: Path) -> bool:
+    """True when the plain mcap reader finds ``path``'s summary with a chunk index (a finished file)."""
+    from mcap.reader import make_reader
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # noqa: BLE001 - any failure to read the summary is an unfinished file
+        return False
+    return summary is not None and bool(summary.chunk_indexes)
 
 
 if __name__ == "__main__":

@@ -68,6 +68,14 @@ from drivers.trakstar.types import (
 log = logging.getLogger(__name__)
 
 _END = object()
+_PASS_END = object()  # the reading thread's mark between two passes of a looped session
+# Read-ahead (issue 14 item 9): a thread of its own reads and decodes the session this many events ahead of
+# playback (~0.9 s of the demo session, ~55 depth frames), so the ~0.5 s of decoding iter_raw does before
+# its first event of each pass no longer stops the played devices (nor starves the service's threads with
+# one long burst); its reorder window is short for the same reason (a file's messages are out of arrival
+# order by at most the writer's batch and chunk times, tens of ms).
+PREFETCH_EVENTS = 512
+REORDER_WINDOW_NS = 250_000_000
 
 
 @dataclass
@@ -108,7 +116,10 @@ class MockWorld:
         self._base_lock = threading.Lock()
         self.loops_done = 0
         self.events = 0
-        self.cpu_s = 0.0  # CPU time of the playback thread (the simulated hardware, not the service)
+        self._play_cpu_s = 0.0
+        self._read_cpu_s = 0.0
+        self._events: queue.Queue[Any] = queue.Queue(PREFETCH_EVENTS)
+        self._reader: threading.Thread | None = None
         self._go = threading.Event()  # playback starts when set (hold() / release())
         self._go.set()
         self._scan()
@@ -191,6 +202,17 @@ class MockWorld:
 
     # -- playback -----------------------------------------------------------------------------------------
 
+    @property
+    def cpu_s(self) -> float:
+        """CPU seconds of the playback and session-reading threads (the simulated hardware, not the service)."""
+        return self._play_cpu_s + self._read_cpu_s
+
+    @property
+    def behind_ns(self) -> int:
+        """Real-time pace: how long ago the latest played event was due (its spacing when on time; seconds
+        while playback catches up after a hold or a start-up that took the CPU)."""
+        return time.monotonic_ns() - self._virtual_now if self.pace == "realtime" and self.events else 0
+
     def hold(self) -> None:
         """Do not start playing until ``release()`` (the demo starts its recording first)."""
         self._go.clear()
@@ -236,11 +258,40 @@ class MockWorld:
                 pass
         if self._thread is not None:
             self._thread.join(5)
+        if self._reader is not None:
+            self._reader.join(5)
 
-    def _put(self, dev: _Device, item: Any) -> bool:
+    def _read(self) -> None:
+        """The reading thread: the session's raw events, pass after pass, then _END (or the exception)."""
+        end: Any = _END
+        try:
+            while not self._stop.is_set():
+                for ev in RecordingReader(self.path).iter_raw(reorder_window_ns=REORDER_WINDOW_NS):
+                    if not self._put(self._events, ev):
+                        return
+                    self._read_cpu_s = time.thread_time()
+                if not self.loop or not self._put(self._events, _PASS_END):
+                    break
+        except Exception as exc:  # noqa: BLE001 - handed to playback, which logs it and ends the devices
+            end = exc
+        finally:
+            self._read_cpu_s = time.thread_time()
+            self._put(self._events, end)
+
+    def _next_event(self) -> Any:
+        """The next event from the reading thread (_END when stopping)."""
         while not self._stop.is_set():
             try:
-                dev.q.put(item, timeout=0.1)
+                return self._events.get(timeout=0.1)
+            except queue.Empty:
+                continue
+        return _END
+
+    def _put(self, q: queue.Queue[Any], item: Any) -> bool:
+        """``item`` into ``q`` (a device's, or playback's from the reading thread) unless stopping first."""
+        while not self._stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
                 return True
             except queue.Full:
                 continue
@@ -253,14 +304,18 @@ class MockWorld:
         # real-time pace: the session's clock starts when playback does, unless the pre-roll fixed it already
         # (then the first events are late by the hold, and played at once until caught up)
         base = self._base_ns()
+        self._reader = threading.Thread(target=self._read, name="mock-world-read", daemon=True)
+        self._reader.start()
         try:
             while not self._stop.is_set():
                 # the recorded health flags in force per device (port -> SensorFlags): none at the start of
                 # a pass, replaced by each recorded change, carried by every read of the unit from then on
                 recorded: dict[str, dict[int, SensorFlags]] = {}
-                for ev in RecordingReader(self.path).iter_raw():
-                    if self._stop.is_set():
+                while (ev := self._next_event()) is not _PASS_END:
+                    if ev is _END or self._stop.is_set():
                         return
+                    if isinstance(ev, BaseException):
+                        raise ev
                     if isinstance(ev, TrackerPortFlagsChange):
                         recorded[f"tracker{ev.unit}"] = {p: SensorFlags(f) for p, f in ev.flags.items()}
                         continue
@@ -281,32 +336,30 @@ class MockWorld:
                     self._virtual_now = host
                     t_rel = t - self.first_ns + self.loops_done * self.loop_shift_ns
                     if self._active(name, "unplug", t_rel):
-                        self._put(dev, ("unplugged", host))
+                        self._put(dev.q, ("unplugged", host))
                         continue
                     if isinstance(ev, TrackerRead):
                         flags = dict(recorded.get(name, {}))
                         for f in self._active(name, "flags", t_rel):
                             flags[f.port] = flags.get(f.port, SensorFlags.NONE) | f.flags
-                        self._put(dev, ("read", host, ev.data, flags))
+                        self._put(dev.q, ("read", host, ev.data, flags))
                     else:
                         fr = ev.frame
                         fr.host_ns = host
                         if fr.device_time_ns is not None:
                             fr.device_time_ns += round(self.loops_done * self.camera_device_shift_ns)
                         fr.sequence += self.loops_done * self.camera_sequence_shift
-                        self._put(dev, ("frame", fr))
+                        self._put(dev.q, ("frame", fr))
                     self.events += 1
                     if not self.events % 256:
-                        self.cpu_s = time.thread_time()
-                if not self.loop:
-                    break
+                        self._play_cpu_s = time.thread_time()
                 self.loops_done += 1
         except Exception:  # the mock hardware failing must end the devices, not hang them
             log.exception("mock session playback failed")
         finally:
-            self.cpu_s = time.thread_time()
+            self._play_cpu_s = time.thread_time()
             for dev in self._devices.values():
-                self._put(dev, _END)
+                self._put(dev.q, _END)
 
 
 class MockTrackerSource(TrackerSource):

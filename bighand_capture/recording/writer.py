@@ -5,7 +5,8 @@ costly (depth coding, protobuf, chunk compression, file I/O) runs in the writer 
 drops the item and counts it per kind (``stats.dropped``), never blocks a reader.
 
 Crash safety: the open chunk is closed and flushed to the kernel once it holds ``chunk_max_duration_ms``
-of wall time (default 40 ms) or ``chunk_max_bytes``; tracker batches are closed with it. A kill -9 loses
+(default 40 ms) of wall time, of device data's capture time, or (with the producers' clock) of the age of
+its oldest device data (``chunk_bound.ChunkBound``), or ``chunk_max_bytes``; tracker batches are closed with it. A kill -9 loses
 at most the open chunk, and ``recover`` rebuilds the index of everything before it. Optional periodic
 fsync protects against power loss too.
 
@@ -44,6 +45,7 @@ from bighand_capture.recording import messages as M
 from bighand_capture.recording import proto
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
+from bighand_capture.recording.chunk_bound import ChunkBound
 from bighand_capture.recording.codecs import (
     CODECS,
     DEFAULT_CODEC,
@@ -87,7 +89,7 @@ class WriterConfig:
     )
     skeleton: bool = True  # /hand/skeleton SceneUpdate per annotated frame
     chunk_max_duration_ms: float = (
-        40.0  # wall time an open chunk may stay in memory (crash loss bound)
+        40.0  # how long data may stay in the open chunk (crash loss bound; see chunk_bound.py)
     )
     chunk_max_bytes: int = (
         8 * 1024 * 1024
@@ -379,6 +381,8 @@ class RecordingWriter:
 
     ``open_file`` is a test hook: a callable(path) -> binary file object (default ``open(path, 'wb')``).
     ``on_chunk_flushed(stats)`` is called in the writer thread after each chunk reaches the kernel.
+    ``clock_ns`` is the clock the producers' capture times are in (the pipeline's): with it a chunk closes
+    once its oldest device data was captured ``chunk_max_duration_ms`` ago, however late it reached the writer.
     Arrays passed to ``put_*`` must not be modified by the caller afterwards (they are queued, not copied).
     """
 
@@ -390,6 +394,7 @@ class RecordingWriter:
         open_file: Callable[[Path], Any] | None = None,
         on_chunk_flushed: Callable[[WriterStats], None] | None = None,
         disk_free_bytes: Callable[[Path], int] | None = None,
+        clock_ns: Callable[[], int] | None = None,
     ) -> None:
         self.config = config
         self.session = session
@@ -412,7 +417,7 @@ class RecordingWriter:
         self._channels: dict[str, int] = {}
         self._file_index = -1
         self._file_start_capture_ns: int | None = None
-        self._chunk_started_wall: float | None = None
+        self._bound = ChunkBound(config.chunk_max_duration_ms, config.poll_ms, clock_ns)
         self._chunk_bytes = 0
         self._chunk_messages = 0
         self._last_fsync = time.monotonic()
@@ -594,13 +599,15 @@ class RecordingWriter:
                     else:
                         self.stats.dropped[f"{item[0]}:after_stop"] += 1
                     if self._mcap is not None:
-                        self._maintenance()
+                        # per item: the wall and size rules (the capture span: _hold); the age rule once the
+                        # backlog is in (below), or a backlog of old items would become one chunk each
+                        self._maintenance(by_age=False)
                 if stop:
                     break
                 if self._mcap is not None:
                     self._maintenance()
                 self._wake.wait(
-                    min(self.config.poll_ms / 1000.0, self._seconds_to_chunk_deadline())
+                    min(self.config.poll_ms / 1000.0, self._bound.seconds_left(time.monotonic()))
                 )
         except (
             BaseException
@@ -627,22 +634,16 @@ class RecordingWriter:
             if item is not _STOP:
                 self.stats.dropped[f"{item[0]}:after_stop"] += 1
 
-    def _seconds_to_chunk_deadline(self) -> float:
-        if self._chunk_started_wall is None:
-            return 0.25
-        left = (
-            self._chunk_started_wall
-            + self.config.chunk_max_duration_ms / 1000.0
-            - time.monotonic()
-        )
-        return max(left, 0.0)
+    def _hold(self, capture_ns: int) -> None:
+        """Device data captured at ``capture_ns`` is about to be held: close the chunk first when it would
+        take the held capture span past chunk_max_duration_ms (a backlog becomes chunks of that span)."""
+        if self._bound.exceeds_span(capture_ns):
+            self._flush_chunk()
+        self._bound.hold(capture_ns)
 
-    def _maintenance(self) -> None:
+    def _maintenance(self, by_age: bool = True) -> None:
         now = time.monotonic()
-        if self._chunk_started_wall is not None and (
-            now - self._chunk_started_wall >= self.config.chunk_max_duration_ms / 1000.0
-            or self._chunk_bytes >= self.config.chunk_max_bytes
-        ):
+        if self._bound.due(now, by_age) or self._chunk_bytes >= self.config.chunk_max_bytes:
             try:
                 self._flush_chunk()
             except OSError as exc:
@@ -760,7 +761,7 @@ class RecordingWriter:
             return
         self._mcap = None
         self._file = None
-        self._chunk_started_wall = None
+        self._bound.reset()
         self._chunk_bytes = 0
 
     def _maybe_rotate(self, capture_ns: int) -> None:
@@ -831,8 +832,7 @@ class RecordingWriter:
         )
         if latch:
             self._latched[topic] = (log_time, data)
-        if self._chunk_started_wall is None:
-            self._chunk_started_wall = time.monotonic()
+        self._bound.started()
         self._chunk_bytes += len(data) + 31
         self._chunk_messages += 1
         self.stats.messages[topic] += 1
@@ -842,7 +842,7 @@ class RecordingWriter:
         assert self._mcap is not None and self._file is not None
         self._flush_batches()
         self._mcap.flush()
-        self._chunk_started_wall = None
+        self._bound.reset()
         self._chunk_bytes = 0
         self.stats.durable_messages += self._chunk_messages
         self.stats.durable_annotations = self.stats.messages.get(S.TOPIC_ANNOTATION, 0)
@@ -864,6 +864,7 @@ class RecordingWriter:
     def _on_raw(self, unit: int, data: bytes, arrival_ns: int, transport: str) -> None:
         self._maybe_rotate(arrival_ns)
         self._last_capture_ns = arrival_ns
+        self._hold(arrival_ns)
         batch = self._raw.get(unit)
         if batch is None:
             batch = self._raw[unit] = ([], [], bytearray(), [arrival_ns])
@@ -901,6 +902,7 @@ class RecordingWriter:
     ) -> None:
         self._maybe_rotate(before_read_ns)  # in the file of the read it precedes
         self._last_capture_ns = before_read_ns
+        self._hold(before_read_ns)
         msg = proto.TrackerPortFlags(unit=unit, before_read_ns=before_read_ns, stream_restarted=stream_restarted)
         msg.port.extend(p for p, _ in port_flags)
         msg.flags.extend(f for _, f in port_flags)
@@ -984,6 +986,7 @@ class RecordingWriter:
             )
         self._maybe_rotate(capture_ns)
         self._last_capture_ns = capture_ns
+        self._hold(capture_ns)
         t = self._epoch(capture_ns)
         codec = self.config.depth_codec
         meta = proto.DepthFrameMeta(

@@ -17,7 +17,8 @@ Layout (see systemd/bighand-capture.toml for a commented example)::
                   clock_warmup_s
     [sync]        mode = "nearest" | "interpolate", bound_us
     [hand]        shape, calibration (files)
-    [recording]   directory, compression, rotate_duration_s, rotate_size_mb, min_free_disk_mb, fsync_interval_s
+    [recording]   directory, compression, rotate_duration_s, rotate_size_mb, min_free_disk_mb, fsync_interval_s,
+                  chunk_max_duration_ms
     [control]     socket, socket_mode, socket_group
     [queues]      sync_items, writer_messages (bounded queue capacities)
 """
@@ -158,6 +159,7 @@ class RecordingConfig:
     rotate_size_mb: float = 4096.0
     min_free_disk_mb: float = 1024.0
     fsync_interval_s: float = 0.0  # 0 = never fsync explicitly
+    chunk_max_duration_ms: float = 40.0  # device data is in the kernel this long after capture: the kill -9 loss bound
     depth_codec: str = "rvl"  # rvl | delta-zstd | raw (full-rate foxglove.RawImage on /camera/depth; docs/FORMAT.md)
 
 
@@ -455,6 +457,7 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         rotate_size_mb=rc.number("rotate_size_mb", 4096.0, minimum=1.0),
         min_free_disk_mb=rc.number("min_free_disk_mb", 1024.0, minimum=0.0),
         fsync_interval_s=rc.number("fsync_interval_s", 0.0, minimum=0.0),
+        chunk_max_duration_ms=rc.number("chunk_max_duration_ms", 40.0, minimum=10.0, maximum=10000.0),
         depth_codec=rc.string("depth_codec", "rvl", choices=DEPTH_CODECS),
     )
     rc.finish()

@@ -68,6 +68,7 @@ class SessionRecorder:
 
     def __init__(self, session: SessionInfo, *, compression: str, rotate_duration_s: float | None,
                  rotate_size_mb: float | None, min_free_disk_mb: float, fsync_interval_s: float,
+                 chunk_max_duration_ms: float = 40.0,
                  queue_capacity: int, calibration: Calibration, attachments: list[tuple[str, str, bytes]],
                  devices: dict[str, str], config: dict[str, Any], clock_ns: Callable[[], int] = time.monotonic_ns,
                  realtime_offset_ns: int | None = None, disk_free_bytes: Callable[[Path], int] | None = None,
@@ -82,13 +83,14 @@ class SessionRecorder:
             path=first, chunk_compression=compression, depth_codec=depth_codec, rotate_duration_s=rotate_duration_s,
             rotate_size_bytes=int(rotate_size_mb * 1e6) if rotate_size_mb else None,
             fsync_interval_s=fsync_interval_s or None, min_free_bytes=int(min_free_disk_mb * 1e6),
-            queue_max_items=queue_capacity,
+            queue_max_items=queue_capacity, chunk_max_duration_ms=chunk_max_duration_ms,
         )
         offset = realtime_offset_ns if realtime_offset_ns is not None else WriterSession.current_offset_ns()
         wsess = WriterSession(realtime_offset_ns=offset, subject=session.subject, session=session.session,
                               mode=session.mode, software_version=__version__, devices=devices,
                               config=flatten(config), attachments=attachments)
-        self.writer = RecordingWriter(wcfg, wsess, disk_free_bytes=disk_free_bytes, open_file=open_file)
+        # the pipeline's clock: the chunk deadline counts from capture, not from when data reached the writer
+        self.writer = RecordingWriter(wcfg, wsess, disk_free_bytes=disk_free_bytes, open_file=open_file, clock_ns=clock_ns)
         self.writer.start()  # raises DiskSpaceError / OSError: the caller reports it to the operator
         now = clock_ns()
         session.files = [first]
