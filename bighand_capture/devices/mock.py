@@ -72,6 +72,11 @@ from drivers.trakstar.types import (
 log = logging.getLogger(__name__)
 
 _END = object()
+# How far each device's reader reorders the file's messages by arrival (the writer leaves them out of
+# order by at most its batch and chunk times, tens of ms): iter_raw decodes this much of a pass before its
+# first event, in the playback thread, at every loop seam (its 2 s default stalled the played devices for
+# ~0.5 s per pass and starved the service's threads in one burst: issue 14 item 9)
+REORDER_WINDOW_NS = 250_000_000
 
 
 @dataclass
@@ -196,6 +201,12 @@ class MockWorld:
 
     # -- playback -----------------------------------------------------------------------------------------
 
+    @property
+    def behind_ns(self) -> int:
+        """Real-time pace: how long ago the latest played event was due (its spacing when on time; seconds
+        while playback catches up after a hold or a start-up that took the CPU)."""
+        return time.monotonic_ns() - self._virtual_now if self.pace == "realtime" and self.events else 0
+
     def hold(self) -> None:
         """Do not start playing until ``release()`` (the demo starts its recording first)."""
         self._go.clear()
@@ -267,7 +278,7 @@ class MockWorld:
             # replaced by each recorded change, carried by every read of the unit from then on
             recorded: dict[int, SensorFlags] = {}
             shift = round(k * self.shift_ns[name])
-            for ev in RecordingReader(self.path).iter_raw(decode_images=camera):
+            for ev in RecordingReader(self.path).iter_raw(reorder_window_ns=REORDER_WINDOW_NS, decode_images=camera):
                 if isinstance(ev, TrackerPortFlagsChange):
                     if f"tracker{ev.unit}" == name:
                         recorded = {p: SensorFlags(f) for p, f in ev.flags.items()}

@@ -144,7 +144,8 @@ def build_service(config: Config, shape: HandShape, calibration: Calibration, *,
         return SessionRecorder(
             session, compression=rc.compression, depth_codec=rc.depth_codec, rotate_duration_s=rc.rotate_duration_s,
             rotate_size_mb=rc.rotate_size_mb, min_free_disk_mb=rc.min_free_disk_mb,
-            fsync_interval_s=rc.fsync_interval_s, queue_capacity=config.queues.writer_messages,
+            fsync_interval_s=rc.fsync_interval_s, chunk_max_duration_ms=rc.chunk_max_duration_ms,
+            queue_capacity=config.queues.writer_messages,
             calibration=processor.calibration, attachments=attachments, devices=devices_info(), config=config.to_dict(),
             clock_ns=clock_ns, disk_free_bytes=disk_free_bytes, open_file=open_file,
             live_tap=pipeline.live,  # the live view (or None), as it is when the recording starts
