@@ -35,18 +35,24 @@ def cmd_replay(args: argparse.Namespace) -> int:
                                calibration=Path(args.calibration) if args.calibration else None,
                                sync_mode=args.sync_mode, config=Path(args.config) if args.config else None,
                                quaternion_convention=args.quaternion_convention,
-                               matrix_convention=args.matrix_convention)
+                               matrix_convention=args.matrix_convention, live_latency=args.live_latency)
     except (ReplayError, ConfigError, RecordingError, ValueError, OSError) as exc:
         raise CliError(str(exc)) from None
     summary = {"output": str(res.output), "frames": res.frames, "annotated": res.annotated,
                "rejected": res.rejected, "tracker_reads": res.reads, "session_s": round(res.session_s, 3),
                "wall_s": round(res.wall_s, 3), "realtime_factor": round(res.realtime_factor, 2)}
+    if args.live_latency:
+        summary["live_latency"] = res.status["timing"]["live_latency"]
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         rej = ", ".join(f"{k} {v}" for k, v in res.rejected.items()) or "none"
         print(f"replayed {src} -> {res.output}: {res.frames} frames, {res.annotated} annotated, rejected: {rej}; "
               f"{res.session_s:.1f} s of session in {res.wall_s:.1f} s ({res.realtime_factor:.1f}x real time)")
+        if args.live_latency:
+            from bighand_capture.dashboard.view import live_latency_line
+
+            print(live_latency_line(res.status["timing"], []).plain)
     if res.frames == 0 and res.reads == 0:  # an output without data is not a replay
         raise CliError(f"nothing to replay: {src} has no readable depth frame or tracker read")
     return 0
@@ -71,5 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "tells what your unit sends)")
     p.add_argument("--matrix-convention", choices=("manual", "transposed"),
                    help="read the units' MATRIX words this way instead of as the file says it was recorded")
+    p.add_argument("--live-latency", action="store_true",
+                   help="decode the depth images too and recompute the live latency estimate (docs/OPERATIONS.md)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_replay)

@@ -24,7 +24,7 @@ from bighand_capture.protocol.panel import protocol_panel
 from bighand_capture.service.status import AMBER, OK, RED, level_of
 
 STYLE = {OK: "green", AMBER: "yellow", RED: "bold red"}
-FULL_VIEW_ROWS = 72  # what the full view takes with two units, six sensors, a few alerts and the protocol panel
+FULL_VIEW_ROWS = 73  # what the full view takes with two units, six sensors, a few alerts and the protocol panel
 
 
 def _fmt(v: Any, spec: str = "", none: str = "-") -> str:
@@ -55,6 +55,24 @@ def readiness(timing: dict[str, Any]) -> Text:
         return Text(" READY ", style="bold black on green")
     left = math.ceil(timing.get("warmup_remaining_s") or 1.0)
     return Text(f" WARMING UP {left} s ", style="bold black on yellow")
+
+
+def live_latency_line(timing: dict[str, Any], alerts: list[dict[str, Any]]) -> Text:
+    """The live residual-latency estimate (calibration/live_latency.py) in one line: amber when its interval
+    excludes 0 by more than the threshold (the calibration's camera latency disagrees with the data)."""
+    live = timing.get("live_latency")
+    if not live:
+        return Text("live latency: not computed", style="dim")
+    state = live.get("state")
+    if live.get("residual_latency_us") is None:
+        why = {"warming_up": f"collecting ({live.get('blocks')} blocks)",
+               "insufficient_motion": f"too little fingertip motion ({_fmt(live.get('motion_mm_s'), '.0f')} mm/s)"}
+        return Text(f"live latency: {why.get(state, state)}", style="dim")
+    lo, hi = live.get("ci95_us") or (None, None)
+    word = "DISAGREES with the calibration" if live.get("disagrees") else "agrees with the calibration"
+    return Text(f"live latency: residual {live['residual_latency_us']:+.0f} us (95% {lo:+.0f}..{hi:+.0f}) over "
+                f"{_fmt(live.get('window_s'), '.0f')} s, {word} (threshold {_fmt(live.get('threshold_us'), '.0f')} us)",
+                style=STYLE[level_of(alerts, "timing.live_latency")])
 
 
 def _model_line(status: dict[str, Any]) -> Text:
@@ -124,7 +142,7 @@ def render_compact(status: dict[str, Any]) -> Group:
     tl = rec.get("time_left_s")
     rc = Text(f"recording: {Path(rec.get('file') or '-').name}  disk left {_fmt(None if tl is None else tl / 60, '.0f')} min"
               if rec.get("active") else "recording: off", style=STYLE[level_of(alerts, "recording")])
-    return Group(*lines, dev, sen, syn, rc)
+    return Group(*lines, dev, sen, syn, live_latency_line(status.get("timing", {}), alerts), rc)
 
 
 def render(status: dict[str, Any], height: int | None = None) -> Group:
@@ -213,5 +231,6 @@ def render(status: dict[str, Any], height: int | None = None) -> Group:
         style=STYLE[level_of(alerts, "queues")])
     proto = protocol_panel(status.get("protocol"))  # the capture protocol's coverage (docs/PROTOCOL.md)
     # the alerts right under the header: what needs doing is read first
-    return Group(Panel(head), Panel(_alerts(alerts, 8), title="alerts"), dev, sen, tim, syn, ikt, rc,
+    return Group(Panel(head), Panel(_alerts(alerts, 8), title="alerts"), dev, sen, tim,
+                 live_latency_line(timing, alerts), syn, ikt, rc,
                  *([proto] if proto else []), qline)

@@ -112,26 +112,60 @@ def depth_consistency(
     status[rest & ~inside] = DepthCheck.OUTSIDE_IMAGE
     idx = np.flatnonzero(inside)
     if idx.size:
-        off = np.arange(-window_px, window_px + 1)
-        rr = row[idx].astype(np.int64)[:, None, None] + off[None, :, None]  # (k, W, 1)
-        cc = col[idx].astype(np.int64)[:, None, None] + off[None, None, :]  # (k, 1, W)
-        in_image = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)  # the window clipped at the border
-        vals = d[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)].astype(np.float64)
-        vals = np.where(in_image & (vals > 0), vals, np.nan).reshape(idx.size, -1)
-        n_valid = np.count_nonzero(~np.isnan(vals), axis=1)
+        srt, n_valid = _window_sorted(d, row[idx].astype(np.int64), col[idx].astype(np.int64), window_px)
         has = n_valid > 0
         status[idx[~has]] = DepthCheck.NO_DEPTH
         if has.any():
             k = idx[has]
-            # median of the valid pixels: sort (NaN last) and take the middle one or two (np.nanmedian
-            # goes through masked arrays: ten times slower on 21 rows of 25)
-            srt = np.sort(vals[has], axis=1)
             n = n_valid[has]
             rows = np.arange(k.size)
-            med = 0.5 * (srt[rows, (n - 1) // 2] + srt[rows, n // 2])
+            s = srt[has]
+            med = 0.5 * (s[rows, (n - 1) // 2] + s[rows, n // 2])
             residual[k] = j[k, 2] - med * scale_mm
             status[k[residual[k] < -tolerance_mm]] = DepthCheck.IN_FRONT
     return DepthConsistency(residual, status, uv)
+
+
+def _window_sorted(d: np.ndarray, row: np.ndarray, col: np.ndarray, window_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The valid depth values (> 0, inside the image) of a (2w+1)^2 window at each (row, col), sorted with
+    NaN last (k, (2w+1)^2), and how many are valid (k,). Sorting and taking the middle one or two is the
+    median (np.nanmedian goes through masked arrays: ten times slower on 21 rows of 25)."""
+    h, w = d.shape
+    off = np.arange(-window_px, window_px + 1)
+    rr = row[:, None, None] + off[None, :, None]  # (k, W, 1)
+    cc = col[:, None, None] + off[None, None, :]  # (k, 1, W)
+    in_image = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)  # the window clipped at the border
+    vals = d[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)].astype(np.float64)
+    vals = np.where(in_image & (vals > 0), vals, np.nan).reshape(row.size, -1)
+    return np.sort(vals, axis=1), np.count_nonzero(~np.isnan(vals), axis=1)
+
+
+def window_depth_stats(depth: np.ndarray, uv_px: np.ndarray, window_px: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Median and interquartile range (device units) of the valid depth in a (2w+1)^2 window at each pixel
+    of ``uv_px`` (k, 2); NaN where the point is not finite, outside the image or has no valid depth. The
+    depth-consistency check's median (``depth_consistency``), with the IQR telling a flat patch from an edge."""
+    d = np.asarray(depth)
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    med = np.full(len(uv), np.nan)
+    iqr = np.full(len(uv), np.nan)
+    if d.ndim != 2 or d.size == 0:
+        return med, iqr
+    h, w = d.shape
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(uv).all(axis=1)
+        col = np.rint(np.where(ok, uv[:, 0], -1.0))
+        row = np.rint(np.where(ok, uv[:, 1], -1.0))
+    ok &= (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    idx = np.flatnonzero(ok)
+    if not idx.size:
+        return med, iqr
+    srt, n = _window_sorted(d, row[idx].astype(np.int64), col[idx].astype(np.int64), window_px)
+    has = n > 0
+    k, n, srt = idx[has], n[has], srt[has]
+    r = np.arange(k.size)
+    med[k] = 0.5 * (srt[r, (n - 1) // 2] + srt[r, n // 2])
+    iqr[k] = srt[r, (3 * (n - 1)) // 4] - srt[r, (n - 1) // 4]
+    return med, iqr
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -201,4 +235,5 @@ __all__ = [
     "joints_to_camera",
     "limits_arrays",
     "project_joints",
+    "window_depth_stats",
 ]

@@ -14,7 +14,7 @@ Layout (see systemd/bighand-capture.toml for a commented example)::
     [tracker]     measurement_rate_hz, record_format, latency_us, [[tracker.units]] (serial or port),
                   [tracker.sensors] S1..S6 = {unit, port}
     [camera]      backend = "v4l2" | "realsense", path or serial, width, height, fps, latency_us,
-                  clock_warmup_s
+                  clock_warmup_s, live_latency, live_latency_threshold_us
     [sync]        mode = "nearest" | "interpolate", bound_us
     [hand]        shape, calibration (files)
     [recording]   directory, compression, rotate_duration_s, rotate_size_mb, min_free_disk_mb, fsync_interval_s
@@ -130,6 +130,10 @@ class CameraConfig:
     # At most 60 s: the clock pre-roll spans the warm-up + 5 s and is fed at every record start and stop
     # (~20 ms of CPU per second of pre-roll, bench/clock_preroll.py), within the watchdog's 5 s stall limit
     clock_warmup_s: float = 25.0
+    # the live estimate of the residual camera latency (calibration/live_latency.py): computed from the
+    # fingertips' depth residuals; amber when its 95 % interval excludes 0 by more than the threshold
+    live_latency: bool = True
+    live_latency_threshold_us: float = 500.0
 
 
 @dataclass(frozen=True)
@@ -425,6 +429,8 @@ def parse_config(data: dict[str, Any], source: Path | None = None, base_dir: Pat
         fps=int(cm.number("fps", 60, minimum=1, maximum=1000, integer=True)),
         latency_us=cm.number("latency_us", None, minimum=-1e6, maximum=1e6),  # type: ignore[arg-type]
         clock_warmup_s=cm.number("clock_warmup_s", 25.0, minimum=0.0, maximum=60.0),
+        live_latency=cm.boolean("live_latency", True),
+        live_latency_threshold_us=cm.number("live_latency_threshold_us", 500.0, minimum=0.0, maximum=1e6),
     )
     if mode == "real":
         if camera.backend == "v4l2" and not camera.path:

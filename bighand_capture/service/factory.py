@@ -22,6 +22,7 @@ from bighand_capture.service.daemon import Service
 from bighand_capture.devices.sources import DepthSource, TrackerSource
 from bighand_capture.devices.mock import MockWorld
 from bighand_capture.service.pipeline import MERGE_STALL_NS, Pipeline
+from bighand_capture.calibration.live_latency import LiveLatencySettings
 from bighand_capture.service.processing import FrameProcessor, ProcessorSettings
 from bighand_capture.service.recorder import SessionRecorder
 from bighand_capture.service.sessions import SessionInfo
@@ -45,6 +46,8 @@ def processor_settings(config: Config) -> ProcessorSettings:
         clock_preroll_ns=preroll_span_ns(int(config.camera.clock_warmup_s * 1e9)),
         sync_mode=config.sync.mode,
         bound_ns=int(config.sync.bound_us * 1000),
+        live_latency=LiveLatencySettings(threshold_us=config.camera.live_latency_threshold_us)
+        if config.camera.live_latency else None,
     )
 
 

@@ -16,16 +16,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from bighand_capture.calibration.exposure import mid_exposure_shift_ns
 from bighand_capture.calibration.file import Calibration
+from bighand_capture.calibration.live_latency import LiveLatencyEstimator, LiveLatencySettings, tip_depth_samples
 from bighand_capture.calibration.pnp import project_points
 from bighand_capture.hand.ik import HandIK, PipContinuity, describe_flags
-from bighand_capture.hand.names import SENSOR_NAMES
+from bighand_capture.hand.names import SENSOR_NAMES, TIP_IDX
 from bighand_capture.hand.shape import HandShape
 from bighand_capture.recording.annotation import FrameAnnotation
 from bighand_capture.devices.sources import TrackerChunk
@@ -118,6 +119,8 @@ class ProcessorSettings:
     sync_mode: str = "nearest"
     bound_ns: int = 700_000
     deadline_ns: int = 150_000_000
+    # the live residual-latency estimate from the fingertips' depth residuals (None: not computed)
+    live_latency: LiveLatencySettings | None = field(default_factory=LiveLatencySettings)
 
 
 def _projector(intrinsics: Any) -> Any:
@@ -221,6 +224,8 @@ class FrameProcessor:
         self.clock_log = ClockLog(settings.clock_preroll_ns)
         self.preroll_observations = 0  # observations fed by warm_clocks (the recording's pre-roll)
         self.preroll_span_ns = 0  # host-time span of that pre-roll
+        ll = settings.live_latency
+        self.live_latency = LiveLatencyEstimator(ll) if ll is not None else None
 
     def reset(self) -> None:
         """Start afresh (clock models, synchroniser, counters): called at a recording's first item, so the
@@ -548,7 +553,26 @@ class FrameProcessor:
             joint_valid=valid, joint_reason=reasons, residuals_mm=residuals, timing_locked=timing_locked,
             pip_ambiguity_mm=ikf.pip_ambiguity_mm,
         )
+        if self.live_latency is not None:
+            self._live_latency_sample(r.frame_capture_ns, frame, joints_cam, uv, valid)
         return FrameResult(ann, frame.host_ns, int(frame.flags), all_valid, ikf.joints_mm)
+
+    def _live_latency_sample(self, capture_ns: int, frame: DepthFrame, joints_cam: np.ndarray, uv: np.ndarray | None,
+                             valid: np.ndarray) -> None:
+        """Feed one annotated frame's fingertips to the live latency estimate (calibration/live_latency.py):
+        5 window medians, ~40 us. Frames without an image (replay without images) count as such."""
+        est = self.live_latency
+        assert est is not None
+        tips = list(TIP_IDX)
+        dips = [i - 1 for i in tips]
+        jok = np.asarray(valid, dtype=bool)
+        jok = jok[tips] & jok[dips]
+        d = frame.depth
+        if uv is None or d.ndim != 2 or d.shape != (self.intrinsics.height, self.intrinsics.width):
+            est.add_frame(capture_ns, joints_cam[tips], joints_cam[dips], jok, None, None)
+            return
+        res, ok = tip_depth_samples(joints_cam, uv, d, frame.depth_scale_m, est.settings)
+        est.add_frame(capture_ns, joints_cam[tips], joints_cam[dips], jok, res, ok)
 
     # -- status -------------------------------------------------------------------------------------------
 
@@ -580,7 +604,8 @@ class FrameProcessor:
                        "frames_timing_unlocked": self.timing_unlocked_frames,
                        "camera_latency_us": self.camera_latency()[0] / 1000.0,
                        "camera_latency_source": self.camera_latency()[1],
-                       "preroll_s": self.preroll_span_ns / 1e9},
+                       "preroll_s": self.preroll_span_ns / 1e9,
+                       "live_latency": None if self.live_latency is None else self.live_latency.snapshot()},
             "sync": {"frames": self.frames, "decided": self.paired + sum(self.rejected.values()),
                      "paired": self.paired, "rejected": dict(self.rejected), "gap_us": gap,
                      "pending": len(self._pending), "flagged_frames": self.flagged_frames,

@@ -77,10 +77,11 @@ PREROLL_WAIT_NS = 10_000_000_000
 
 
 def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
-                preroll_wait_ns: int = PREROLL_WAIT_NS) -> Any:
+                preroll_wait_ns: int = PREROLL_WAIT_NS,
+                images: dict[int, tuple[int, str, Any, Integrity]] | None = None) -> Any:
     """Raw reads, commands, depth metadata (no image decoding) and passthrough messages, by arrival time.
 
-    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta), ("port_flags", TrackerPortFlags
+    Yields ("read", unit, arrival_ns, data, transport), ("depth", meta, log_time), ("port_flags", TrackerPortFlags
     message) -- sorted before the read of its unit arriving at its ``before_read_ns``, whatever the order of
     the messages in the file --, ("preroll", ClockPreroll message)
     at once when the file has one (it precedes the reads and frames it must be applied before: they
@@ -150,9 +151,11 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
                 waiting = False
             elif topic in PASSTHROUGH_TOPICS:
                 yield ("copy", topic, rec.log_time, rec.data)
+                if images is not None and topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
+                    _keep_image(images, topic, msg, integ, rec.log_time)
                 if topic == S.TOPIC_DEPTH_META:
                     meta = msg
-                    heapq.heappush(heap, (meta.host_ns, 1, seq, ("depth", meta)))
+                    heapq.heappush(heap, (meta.host_ns, 1, seq, ("depth", meta, rec.log_time)))
                     seq += 1
                     latest = meta.host_ns
             if latest is not None:
@@ -167,13 +170,54 @@ def _iter_input(reader: RecordingReader, reorder_window_ns: int = 2_000_000_000,
         yield heapq.heappop(heap)[3]
 
 
-def _frame_from_meta(meta: Any) -> DepthFrame:
-    """The DepthFrame the reader delivered, without its image (timing and sync need only the metadata)."""
+#: how long replay --live-latency holds a depth image for its metadata's turn (the heap holds items for
+#: at most PREROLL_WAIT_NS plus the reorder window); an older one has no metadata and is let go
+_HOLD_IMAGE_NS = PREROLL_WAIT_NS + 5_000_000_000
+
+
+def _keep_image(images: dict[int, tuple[int, str, Any, Integrity]], topic: str, msg: Any, integ: Integrity,
+                log_time: int) -> None:
+    """Hold one depth image, still encoded, for replay's live latency estimate, keyed by its sequence (a
+    RawImage, which has none, by its log time: its metadata's), until its metadata is replayed."""
+    key = int(msg.sequence) if topic == S.TOPIC_DEPTH_COMPRESSED else -int(log_time) - 1
+    images[key] = (int(log_time), topic, msg, integ)
+    while images:
+        first = next(iter(images))
+        if images[first][0] >= log_time - _HOLD_IMAGE_NS:
+            break
+        del images[first]
+
+
+def _decode_held(held: tuple[int, str, Any, Integrity]) -> np.ndarray:
+    """The image of a held depth message; a payload that does not decode is flagged in its file's
+    integrity and its frame replayed without an image (the estimate counts it in ``frames_without_depth``)."""
+    from bighand_capture.recording.codecs import DepthCodecError, decode_depth
+
+    log_time, topic, msg, integ = held
+    try:
+        if topic == S.TOPIC_DEPTH_COMPRESSED:
+            return decode_depth(msg.data, msg.codec, msg.width, msg.height)
+        return np.frombuffer(msg.data, dtype="<u2").reshape(msg.height, msg.width)  # foxglove RawImage 16UC1
+    except (DepthCodecError, ValueError) as exc:
+        _add_error(integ, f"{topic} at {log_time}: image not decoded for the live latency estimate: {exc}")
+        return _NO_IMAGE
+
+
+def _frame_from_meta(meta: Any, images: dict[int, tuple[int, str, Any, Integrity]] | None = None,
+                     log_time: int = 0) -> DepthFrame:
+    """The DepthFrame the reader delivered; without its image (timing and sync need only the metadata)
+    unless ``images`` holds it (replay --live-latency: by sequence, or for a RawImage by the metadata's
+    ``log_time``)."""
     try:
         domain = TimestampDomain(meta.domain)
     except ValueError:
         domain = TimestampDomain.REPLAY
-    return DepthFrame(depth=_NO_IMAGE, depth_scale_m=meta.depth_scale_m, width=meta.width, height=meta.height,
+    image = _NO_IMAGE
+    if images is not None:
+        held = images.pop(int(meta.sequence), None) or images.pop(-int(log_time) - 1, None)
+        if held is not None:
+            image = _decode_held(held)
+    return DepthFrame(depth=image, depth_scale_m=meta.depth_scale_m, width=meta.width, height=meta.height,
                       pixel_format=meta.pixel_format, device_time_ns=meta.device_time_ns if meta.has_device_time else None,
                       domain=domain, sequence=meta.sequence, host_ns=meta.host_ns, flags=FrameFlags(meta.flags),
                       dropped_before=meta.dropped_before)
@@ -281,9 +325,12 @@ def _attachment_or_file(reader: RecordingReader, name: str, override: Path | Non
 def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: Path | None = None,
                      calibration: Path | None = None, sync_mode: str | None = None, config: Path | None = None,
                      compression: str = "lz4", quaternion_convention: str | None = None,
-                     matrix_convention: str | None = None) -> ReplayResult:
+                     matrix_convention: str | None = None, live_latency: bool = False) -> ReplayResult:
     """Re-run decode, timing, sync and IK on ``input_path``'s raw channels; write ``output_path``.
 
+    ``live_latency``: decode every depth image too and recompute the live residual-latency estimate
+    (``ReplayResult.status["timing"]["live_latency"]``); without it the estimate is not computed (the
+    copied ``/status`` keeps the live service's).
     ``quaternion_convention`` / ``matrix_convention`` override how the units' orientation words are read
     (a file recorded before the conventions were settled: re-annotate it with the right one)."""
     inp = Path(input_path)
@@ -304,6 +351,11 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
     settings = processor_settings(cfg)
     if sync_mode is not None:
         settings = replace(settings, sync_mode=sync_mode)
+    if not live_latency:
+        settings = replace(settings, live_latency=None)
+    elif settings.live_latency is None:
+        raise ReplayError("--live-latency: the configuration sets camera.live_latency = false")
+    images: dict[int, tuple[int, str, Any, Integrity]] | None = {} if live_latency else None
     processor = FrameProcessor(settings, shape, calib)
     fmt = RecordFormat[cfg.tracker.record_format]
     n_units = len(cfg.tracker.units)
@@ -353,7 +405,7 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
             handle(processor.add_depth(item))
 
     try:
-        for ev in _iter_input(reader):
+        for ev in _iter_input(reader, images=images):
             kind = ev[0]
             if kind == "copy":
                 if not put_encoded(ev[1], ev[2], ev[3]):
@@ -390,7 +442,7 @@ def replay_recording(input_path: str | Path, output_path: str | Path, *, hand: P
                 reads += 1
                 ready = merger.push(unit, t, TrackerChunk(unit, t, data, decoders[unit].feed(data, t)))
             else:
-                frame = _frame_from_meta(ev[1])
+                frame = _frame_from_meta(ev[1], images, ev[2])
                 t = frame.host_ns
                 ready = merger.push(n_units, t, frame)
             first_ns = t if first_ns is None else first_ns

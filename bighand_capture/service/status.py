@@ -7,7 +7,8 @@ the writer records it once a second). Its sections:
 ``service``   state, uptime, pid, version, device mode
 ``devices``   one entry per device: state, measured vs expected rate, drops, reconnects
 ``sensors``   S1..S6: attached, saturated, out of range, quality, unhealthy record count
-``timing``    per stream clock lock, drift (ppm), fit residual; offset between the two tracker units
+``timing``    per stream clock lock, drift (ppm), fit residual; offset between the two tracker units;
+              the live residual-latency estimate (``live_latency``, calibration/live_latency.py)
 ``sync``      frames, paired, rejected by reason, gap p50/p99/max (us)
 ``ik``        valid %, invalid by reason, residual p50/p99/max (mm), error vs truth when known (demo)
 ``queues``    capacity, depth, overflow per bounded queue
@@ -163,6 +164,12 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
         d = st.get("drift_ppm")
         if st.get("locked") and d is not None and abs(d) > th.drift_amber_ppm:  # unlocked: not yet meaningful
             add(AMBER, f"timing.{name}.drift", f"{name} clock drift {d:.0f} ppm")
+    live = timing.get("live_latency") or {}
+    if live.get("disagrees"):
+        lo, hi = live.get("ci95_us") or (None, None)
+        add(AMBER, "timing.live_latency",
+            f"live latency estimate {live.get('residual_latency_us'):+.0f} us (95% {lo:+.0f}..{hi:+.0f}): the applied "
+            f"camera latency is off by more than {live.get('threshold_us'):.0f} us (recalibrate: OPERATIONS.md)")
     off = timing.get("unit_offset_us")
     if off is not None:
         add(_level(abs(off), th.unit_offset_amber_us, th.unit_offset_red_us), "timing.unit_offset",

@@ -95,6 +95,11 @@ class DemoSpec:
     # more camera latency than the configuration knows (its camera.latency_us is camera_floor_ns): the
     # latency a `calibrate latency` measures (bench/latency.py); 0 for the bundled fixture
     injected_latency_ns: int = 0
+    # a step of the camera latency the clocks cannot see (the live estimate's truth, bench/latency.py): from
+    # ``latency_step_s`` into the session each frame is exposed ``latency_step_ns`` earlier than its
+    # timestamp implies (as when the exposure grows and the device stamps the end of it)
+    latency_step_ns: int = 0
+    latency_step_s: float = 0.0
     lost_records: int = 4  # single records dropped on the wire
     frame_loss_probability: float = 0.004
     intrinsics: Intrinsics = field(default_factory=lambda: PRESETS["sr300"])  # the SR300 the paper used
@@ -271,6 +276,14 @@ def split_preroll(sim: SimStreams, split_ns: int) -> tuple[SimStreams, ClockPrer
     return SimStreams(sim.config, units, camera), pre.with_counters_restarted()
 
 
+def frame_true_instants(spec: DemoSpec, camera_true_ns: np.ndarray, t0_ns: int) -> np.ndarray:
+    """The frames' true exposure instants: the simulated camera's, less ``latency_step_ns`` from the step on."""
+    true = np.asarray(camera_true_ns, dtype=np.int64).copy()
+    if spec.latency_step_ns:
+        true[true - t0_ns >= int(spec.latency_step_s * 1e9)] -= int(spec.latency_step_ns)
+    return true
+
+
 def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> SyntheticSession:
     """Make a synthetic session (deterministic for a given spec)."""
     shape = shape or demo_hand_shape()
@@ -326,10 +339,11 @@ def generate(spec: DemoSpec = DemoSpec(), shape: HandShape | None = None) -> Syn
         del start
     reads.sort(key=lambda r: (r.host_ns, r.unit))
     cam = sim.camera
-    fk_cam = forward_kinematics(sf, dof_at(spec, (cam.true_ns - t0) / 1e9, r_cam))
+    frame_true = frame_true_instants(spec, cam.true_ns, t0)
+    fk_cam = forward_kinematics(sf, dof_at(spec, (frame_true - t0) / 1e9, r_cam))
     joints_cam = fk_cam.joints_mm @ r_cam.T + t_cam
     return SyntheticSession(spec=spec, shape=shape, r_cam=r_cam, t_cam_mm=t_cam, reads=reads,
-                            frame_true_ns=cam.true_ns.copy(), frame_host_ns=cam.host_ns.copy(),
+                            frame_true_ns=frame_true, frame_host_ns=cam.host_ns.copy(),
                             frame_device_ns=cam.device_time_ns.copy(), frame_sequence=cam.frame_id.copy(),
                             truth_joints_cam_mm=joints_cam, lost_records=sorted(lost), t0_ns=int(t0),
                             loop=loop_parameters(sim), clock_preroll=preroll)
