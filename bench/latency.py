@@ -16,9 +16,19 @@ arrival floor 9 + 12 ms, configuration 9 ms) is written as an MCAP and calibrate
 (``estimate_from_recording``); the demo is replayed with that [timing] in its calibration and no latency
 override. Error: mean over valid joints of |annotation - truth| (truth at each frame's true instant).
 
-online: not measured (item 4 not done): nulls.
-Prints one JSON object; the committed copy is bench/results/latency.json.
+online: the live estimate (``calibration.live_latency``, issue 12 item 2) on the simulator's cheap stream
+path (``sim.live_latency.stream_estimates``: the demo's hand motion and timing, the renderer's fingertip
+geometry and depth noise, no image rendered; tests/e2e/test_live_latency_recording.py checks it against
+the rendered pipeline). step_detect_s: a 2 ms step of the camera latency injected mid-session (90 s into
+180 s, ``--step-seeds`` seeds): seconds from the step to the first refreshed estimate with
+``disagrees`` (the worst seed; null if one never flags it). false_alarms_per_hour: an hour with no
+residual latency, the count of agrees -> disagrees onsets. The truth is the simulator's.
+
+Prints one JSON object; the committed copy is bench/results/latency.json. ``--online-only`` runs only the
+online part (~2 min; the offline and demo parts take ~20 min) and keeps the other figures of
+``--merge-into FILE`` (bench/results/latency.json), writing the merged object back to it.
 Usage: python bench/latency.py [--seeds 10] [--duration-s 20] [--demo-duration-s 10]
+       python bench/latency.py --online-only [--merge-into bench/results/latency.json]
 """
 
 from __future__ import annotations
@@ -64,6 +74,44 @@ def offline(seeds: int, duration_s: float) -> dict[str, object]:
             "ci95_covers_truth_fraction": (sum(covers) / seeds),
             "ci95_width_us_median": round(float(np.median(widths)) / 1e3, 1) if widths else None,
             "errors_us": [round(float(x), 1) for x in e], "refused": refused}  # fmt: skip
+
+
+def online(step_seeds: int, hour_s: float) -> dict[str, object]:
+    """Step detection delay and false alarms of the live estimate on the stream path (module doc)."""
+    from bighand_capture.calibration.live_latency import LiveLatencySettings
+    from bighand_capture.sim.demo_session import DemoSpec
+    from bighand_capture.sim.live_latency import stream_estimates, with_step
+
+    settings = LiveLatencySettings()
+    step_s, step_ns = 90.0, 2_000_000
+    delays: list[float | None] = []
+    after_us: list[float] = []
+    for seed in range(step_seeds):
+        spec = with_step(replace(DemoSpec(), seed=seed), duration_s=2 * step_s, step_s=step_s, step_ns=step_ns)
+        hist = stream_estimates(spec, settings, seed=seed)
+        early = [h for h in hist if h["t_s"] < step_s and h["disagrees"]]
+        hit = next((h for h in hist if h["t_s"] >= step_s and h["disagrees"]), None)
+        delays.append(None if hit is None or early else round(hit["t_s"] - step_s, 1))
+        after_us.append(hist[-1]["residual_latency_us"])
+        print(f"step seed {seed}: flagged {delays[-1]} s after the step, final estimate {after_us[-1]} us, "
+              f"false alarms before it {len(early)}", file=sys.stderr)  # fmt: skip
+    hour = stream_estimates(replace(DemoSpec(), seed=1000, duration_s=hour_s), settings, seed=1000)
+    onsets = sum(1 for a, b in zip(hour, hour[1:]) if b["disagrees"] and not a["disagrees"])
+    onsets += int(bool(hour) and hour[0]["disagrees"])
+    est = np.array([h["residual_latency_us"] for h in hour if h["residual_latency_us"] is not None])
+    half = np.array([(h["ci95_us"][1] - h["ci95_us"][0]) / 2 for h in hour if h["ci95_us"] is not None])
+    states = [h["state"] for h in hour]
+    print(f"hour: {onsets} alarm onsets over {len(hour)} refreshes", file=sys.stderr)
+    return {"step_ns": step_ns, "step_at_s": step_s, "step_seeds": step_seeds,
+            "step_detect_s": None if None in delays else max(delays),  # type: ignore[type-var]
+            "step_detect_s_per_seed": delays, "after_step_estimate_us": after_us,
+            "false_alarms_per_hour": round(onsets * 3600.0 / hour_s, 2), "hour_s": hour_s,
+            "hour_estimate_us_p50_abs": round(float(np.median(np.abs(est))), 1) if len(est) else None,
+            "hour_estimate_us_max_abs": round(float(np.abs(est).max()), 1) if len(est) else None,
+            "hour_ci95_half_width_us_median": round(float(np.median(half)), 1) if len(half) else None,
+            "hour_refreshes_without_estimate": sum(s in ("warming_up", "insufficient_motion") for s in states),
+            "threshold_us": settings.threshold_us, "window_s": settings.block_s * settings.n_blocks,
+            "path": "sim.live_latency.stream_estimates"}  # fmt: skip
 
 
 def _joint_error_mm(path: Path, truth: dict[str, np.ndarray]) -> float:
@@ -126,10 +174,30 @@ def main() -> None:
     p.add_argument("--duration-s", type=float, default=20.0)
     p.add_argument("--demo-duration-s", type=float, default=10.0)
     p.add_argument("--skip-demo", action="store_true")
+    p.add_argument("--step-seeds", type=int, default=5, help="sessions with a 2 ms step (online)")
+    p.add_argument("--hour-s", type=float, default=3600.0, help="length of the no-step session (online)")
+    p.add_argument("--online-only", action="store_true", help="only the online figures (module doc)")
+    p.add_argument("--merge-into", type=Path, help="with --online-only: keep this file's other figures, "
+                   "write the merged object back to it")
     args = p.parse_args()
+    if args.merge_into is not None and not args.online_only:
+        p.error("--merge-into goes with --online-only")
+    if args.step_seeds < 1 or args.hour_s < 60:
+        p.error("--step-seeds must be >= 1 and --hour-s >= 60")
     t0 = time.monotonic()
-    out: dict[str, object] = {"offline": offline(args.seeds, args.duration_s) if args.seeds else None}
-    out["online"] = {"step_detect_s": None, "false_alarms_per_hour": None, "note": "live estimate not implemented"}
+    if args.online_only:
+        out: dict[str, object] = {}
+        if args.merge_into is not None:
+            out = json.loads(args.merge_into.read_text())
+        out["online"] = online(args.step_seeds, args.hour_s)
+        out["online"]["wall_s"] = round(time.monotonic() - t0, 1)  # type: ignore[index]
+        text = json.dumps(out, indent=2)
+        if args.merge_into is not None:
+            args.merge_into.write_text(text + "\n")
+        print(text)
+        return
+    out = {"offline": offline(args.seeds, args.duration_s) if args.seeds else None}
+    out["online"] = online(args.step_seeds, args.hour_s)
     if not args.skip_demo:
         with tempfile.TemporaryDirectory(prefix="bench-latency-") as d:
             out["demo_joint_error_mm"] = demo(args.demo_duration_s, Path(d))
