@@ -54,6 +54,13 @@ def test_export_to_a_path_that_is_a_file_is_a_message(tmp_path: Path, capsys: py
     assert target.read_text() == "x"
 
 
+def test_live_latency_of_a_batch_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    demo = str(DEMO / "session.mcap")
+    assert main(["replay", demo, demo, "--out", str(tmp_path / "batch"), "--live-latency"]) == 2
+    assert "--live-latency recomputes the estimate of one file" in capsys.readouterr().err
+    assert not (tmp_path / "batch").exists()
+
+
 def test_output_pipe_closed_early_ends_quietly(tmp_path: Path) -> None:
     """`inspect FILE | head`: the reader is gone before the command writes; no traceback, exit 1."""
     read_end, write_end = os.pipe()
