@@ -146,17 +146,14 @@ class _Block:
                 float((syy[m] - sy * sy / n).sum()), float(n.sum()))
 
 
-_T975: dict[int, float] = {}
+def t975_table(max_dof: int) -> tuple[float, ...]:
+    """Student t 97.5 % quantiles for 0..max_dof degrees of freedom (index 0 unused: inf).
 
+    Worked out when an estimator is made (at service start), not on the sync thread at its first
+    estimate: importing scipy.stats there stalled every frame for ~1 s (bench/service.py's latency p99)."""
+    from scipy.stats import t
 
-def _t975(dof: int) -> float:
-    """Student t 97.5 % quantile (cached; scipy imported once)."""
-    v = _T975.get(dof)
-    if v is None:
-        from scipy.stats import t
-
-        v = _T975[dof] = float(t.ppf(0.975, dof))
-    return v
+    return (math.inf,) + tuple(float(t.ppf(0.975, dof)) for dof in range(1, max_dof + 1))
 
 
 class LiveLatencyEstimator:
@@ -167,6 +164,7 @@ class LiveLatencyEstimator:
 
     def __init__(self, settings: LiveLatencySettings = LiveLatencySettings()) -> None:
         self.settings = settings
+        self._t975 = t975_table(settings.n_blocks)
         self._block_ns = int(settings.block_s * 1e9)
         self._max_gap_ns = int(settings.max_gap_ms * 1e6)
         self._blocks: deque[tuple[float, float, float, float, int]] = deque(maxlen=settings.n_blocks)
@@ -292,7 +290,7 @@ class LiveLatencyEstimator:
         loo = (sxy - b[:, 1]) / np.maximum(sxx - b[:, 0], 1e-9)
         nb = len(b)
         se = math.sqrt((nb - 1) / nb * float(((loo - loo.mean()) ** 2).sum()))
-        hw = _t975(nb - 1) * se
+        hw = self._t975[nb - 1] * se
         lo, hi = (slope - hw) * 1e6, (slope + hw) * 1e6
         thr = st.threshold_us
         disagrees = bool(lo > thr or hi < -thr)

@@ -45,7 +45,7 @@ def test_replay_recovers_the_injected_latency_and_agrees_with_the_stream_path(
                  "--config", str(fixture_dir / "config.toml"), "--live-latency", "--json"]) == 0
     live = json.loads(capsys.readouterr().out)["live_latency"]
     assert set(live) == KEYS
-    assert live["state"] == "disagrees" and live["disagrees"] is True
+    assert live["state"] == "disagrees", json.dumps(live) and live["disagrees"] is True
     assert abs(live["residual_latency_us"] - INJECTED_NS / 1e3) < 400.0
     assert live["ci95_us"][0] > 500.0
     assert live["frames_without_depth"] == 0  # every image joined its metadata
@@ -76,10 +76,14 @@ def test_the_recording_carries_the_estimate_and_replay_reproduces_it(fixture_dir
     cfg.write_text(demo_config_text(tmp_path).replace(str(DEMO), str(fixture_dir)))
     config = load_config(cfg)
     _, loaded = run_checks(config)
-    built = build_service(config, loaded.shape, loaded.calibration)
+    # live pace: at fast pace the sync queue overflows on a quiet machine (frames recorded, not annotated)
+    built = build_service(config, loaded.shape, loaded.calibration, pace="realtime")
+    built.world.hold()  # the session plays once the take started: the recording holds all of it (18 s: the
+    # estimate needs 16 s, and at fast pace a late record start would leave it warming up)
     built.service.start()
     try:
         built.service.handle({"cmd": "record.start", "subject": "s01", "session": "live-latency"})
+        built.world.release()
         wait_for(lambda: built.pipeline.wait_drained(0.2), timeout_s=300.0, what="the session to play to its end")
         assert built.pipeline.flush()
         live = built.pipeline.processor_status()["timing"]["live_latency"]
@@ -90,7 +94,8 @@ def test_the_recording_carries_the_estimate_and_replay_reproduces_it(fixture_dir
     path = Path(summary["files"][0])
     recorded = [s["timing"]["live_latency"] for s in _statuses(path)]
     assert recorded and all(set(r) == KEYS for r in recorded)
-    assert recorded[-1] == live and live["state"] == "disagrees"
+    assert recorded[-1] == live, (recorded[-1], live)
+    assert live["state"] == "disagrees", json.dumps(live)
     assert any(a["key"] == "timing.live_latency" for a in _statuses(path)[-1]["alerts"])
     # replay from the raw channels, images decoded: the same estimate, to the last counter
     res = replay_recording(path, tmp_path / "replayed.mcap", live_latency=True)
