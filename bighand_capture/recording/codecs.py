@@ -385,9 +385,8 @@ def _rvl_decode(data: np.ndarray, out: np.ndarray) -> int:
             return nonzeros
         if zeros > n - i or nonzeros > n - i - zeros:
             return -2
-        for _ in range(zeros):
-            out[i] = 0
-            i += 1
+        out[i : i + zeros] = 0  # one fill (checked above to fit), not a bounds-checked store per pixel
+        i += zeros
         for _ in range(nonzeros):
             val, q = _get_vle(data, q, nnib)
             if val < 0:
@@ -610,6 +609,29 @@ def check_depth_size(width: int, height: int) -> None:
     if width * height > MAX_DEPTH_PIXELS:
         raise DepthCodecError(f"depth frame declares {width}x{height} pixels, more than the "
                               f"{MAX_DEPTH_PIXELS} this reader accepts (corrupt or hostile)")
+
+
+@_njit(boundscheck=False)
+def _scale_to_mm(flat: np.ndarray, factor: float, out: np.ndarray) -> None:
+    for p in range(flat.size):
+        v = np.rint(np.float64(flat[p]) * factor)
+        out[p] = np.uint16(0.0 if v < 0.0 else (65535.0 if v > 65535.0 else v))
+
+
+def depth_to_mm(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
+    """Depth in device units as uint16 millimetres: ``rint(depth * scale * 1000)`` clipped to 0..65535.
+
+    One pass (numba) instead of numpy's four temporaries (multiply, rint, clip, cast), with the same
+    float64 product and round-half-to-even, so the same values; a scale that is not a finite number
+    takes numpy's path (whatever it gives, the same as before).
+    """
+    factor = float(depth_scale_m) * 1000.0
+    if not np.isfinite(factor) or depth.dtype != np.uint16:
+        return np.rint(depth * factor).clip(0, 65535).astype(np.uint16)
+    src = np.ascontiguousarray(depth)
+    out = np.empty(src.shape, np.uint16)
+    _scale_to_mm(src.reshape(-1), factor, out.reshape(-1))
+    return out
 
 
 def decode_depth(data: bytes, codec: str, width: int, height: int) -> np.ndarray:

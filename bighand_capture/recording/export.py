@@ -40,6 +40,7 @@ INTRINSICS_FILE = "intrinsics.txt"
 FRAMES_FILE = "frames.tsv"
 FRAMES_HEADER = "image\tdepth_sequence\tcapture_ns\tcapture_utc\n"
 COMPLETE_FORMAT = 1  # version of the .complete JSON (docs/FORMAT.md, export layout)
+_JOINT_FORMAT = "{:.4f}".format  # one joint coordinate in annotation.txt (mm, 4 decimals)
 
 
 class ExportError(Exception):
@@ -172,8 +173,9 @@ def export_file(
     lines: list[str] = []
     frame_lines: list[str] = []
     skipped = rejected = without_joints = yielded = timing_unlocked = 0
+    folder_prefix = os.path.join(str(folder), "")
     n = 0
-    for fr in reader.iter_annotated_frames(include_rejected=True):
+    for fr in reader.iter_annotated_frames(include_rejected=True, first_of=(S.TOPIC_CALIBRATION,)):
         if fr.source != src:
             break  # annotations come in frame order: the rest belongs to the next file
         yielded += 1
@@ -195,25 +197,21 @@ def export_file(
         if not ann.timing_locked:
             timing_unlocked += 1
         name = f"image_D{n:08d}.png"
-        target = folder / name
+        target = folder_prefix + name  # str, not Path: path objects cost more per frame than the rest
         if n == 1:  # made with the first image: a file that fails to read leaves no empty folder behind
             folder.mkdir(parents=True, exist_ok=True)
-        if not target.exists():
-            tmp = folder / f".{name}.tmp.png"
-            if not cv2.imwrite(str(tmp), fr.depth_mm):
+        if not os.path.exists(target):
+            tmp = f"{folder_prefix}.{name}.tmp.png"
+            if not cv2.imwrite(tmp, fr.depth_mm):
                 raise OSError(f"could not write {tmp}")
             os.replace(tmp, target)
-        joints = np.asarray(ann.joints_camera_mm, np.float64).reshape(-1)
-        lines.append(name + "\t" + "\t".join(f"{v:.4f}" for v in joints))
+        joints = np.asarray(ann.joints_camera_mm, np.float64).reshape(-1).tolist()
+        lines.append(name + "\t" + "\t".join(map(_JOINT_FORMAT, joints)))
         capture_ns = int(fr.meta.capture_ns)
         frame_lines.append(f"{name}\t{fr.meta.sequence}\t{capture_ns}\t{_utc(capture_ns + offset_ns)}\n")
     without_annotation = max(reader.depth_frames_per_file[src] - yielded, 0)
-    intr = None
-    for _topic, _t, msg, _p in RecordingReader([src], rotated=False).iter_messages(
-        [S.TOPIC_CALIBRATION]
-    ):
-        intr = msg
-        break
+    # src was read to its end: a frame of the next file came, or the iteration ended
+    intr = reader.first_messages.get((src, S.TOPIC_CALIBRATION))
     problems = [i.describe() for i in reader.integrity if i.path == src and not i.ok]
     folder.mkdir(parents=True, exist_ok=True)
     _atomic_write(folder / ANNOTATION_FILE, "".join(line + "\n" for line in lines))

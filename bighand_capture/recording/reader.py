@@ -47,7 +47,7 @@ from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.annotation import FrameAnnotation
-from bighand_capture.recording.codecs import DepthCodecError, check_depth_size, decode_depth
+from bighand_capture.recording.codecs import DepthCodecError, check_depth_size, decode_depth, depth_to_mm
 from bighand_capture.recording.resync import Summary, chunk_framing_ok, next_chunk, read_summary
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
 
@@ -488,11 +488,7 @@ class AnnotatedFrame:
     @property
     def depth_mm(self) -> np.ndarray:
         """Depth in millimetres as uint16 (rounded; 0 = no measurement)."""
-        return (
-            np.rint(self.depth * (self.depth_scale_m * 1000.0))
-            .clip(0, 65535)
-            .astype(np.uint16)
-        )
+        return depth_to_mm(self.depth, self.depth_scale_m)
 
 
 @dataclass(slots=True, frozen=True)
@@ -601,6 +597,7 @@ class RecordingReader:
         self.depth_frames_per_file: Counter = (
             Counter()
         )  # depth frames seen, per file (idem)
+        self.first_messages: dict[tuple[Path, str], Any] = {}  # idem, the topics asked for in first_of
 
     def read_session(self) -> Any:
         """The ``writer.SessionInfo`` of the recording (metadata + attachments of its first file).
@@ -686,7 +683,7 @@ class RecordingReader:
 
     # ------------------------------------------------------------------ annotated frames
     def iter_annotated_frames(
-        self, include_rejected: bool = False
+        self, include_rejected: bool = False, first_of: Iterable[str] = ()
     ) -> Iterator[AnnotatedFrame]:
         """Depth + annotation pairs (joined by depth sequence across the files), in annotation order.
 
@@ -696,14 +693,19 @@ class RecordingReader:
         iteration ``self.pairing`` counts ``frames`` yielded, ``rejected_skipped``,
         ``frames_without_annotation`` (e.g. the last frames before a stop or a truncation) and
         ``annotations_without_frame`` (depth frame dropped or cut off); ``pairing_problems()`` says
-        it in words.
+        it in words. ``first_of``: other topics whose first message in each file is kept in
+        ``self.first_messages[(file, topic)]`` on the way (``export`` takes /camera/calibration from the
+        same pass instead of a second read of the file); complete for a file once a frame of a later
+        file has been yielded, or the iteration has ended.
         """
+        extra = set(first_of)
+        first = self.first_messages = {}
         topics = {
             S.TOPIC_DEPTH_META,
             S.TOPIC_DEPTH_COMPRESSED,
             S.TOPIC_DEPTH,
             S.TOPIC_ANNOTATION,
-        }
+        } | extra
         stats = self.pairing = Counter()
         per_file = self.depth_frames_per_file = Counter()
         pending_meta: dict[
@@ -720,6 +722,9 @@ class RecordingReader:
             set()
         )  # sequences whose rejected annotation came before the frame
         for topic, t, msg, path in self.iter_messages(topics):
+            if topic in extra:
+                first.setdefault((path, topic), msg)
+                continue
             if topic == S.TOPIC_DEPTH_META:
                 pending_meta[(path, t)] = msg
                 per_file[path] += 1
@@ -815,18 +820,21 @@ class RecordingReader:
         for path in self.paths:
             integ = Integrity(path)
             self.integrity.append(integ)
-            channels: dict[int, tuple[str, str]] = {}
+            # channel id -> (topic, encoding, wanted): whether a topic is wanted is decided once per channel
+            channels: dict[int, tuple[str, str, bool]] = {}
             for rec in scan_records(path, integ):
-                if isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, rec.message_encoding)
-                elif isinstance(rec, Message):
-                    topic, encoding = channels.get(rec.channel_id, (None, ""))
-                    if topic is None:
+                if isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
                         _add_error(
                             integ, f"message on unknown channel id {rec.channel_id}"
                         )
-                    elif wanted is None or topic in wanted or _matches(topic, wanted):
-                        yield topic, rec.log_time, rec.data, path, encoding
+                    elif ch[2]:
+                        yield ch[0], rec.log_time, rec.data, path, ch[1]
+                elif isinstance(rec, Channel):
+                    topic = rec.topic
+                    channels[rec.id] = (topic, rec.message_encoding,
+                                        wanted is None or topic in wanted or _matches(topic, wanted))
                 elif isinstance(rec, Metadata):
                     self.metadata.setdefault(rec.name, rec.metadata)
                 elif isinstance(rec, Attachment):
