@@ -27,8 +27,10 @@ BRIDGE_WINDOW_NS = 1_000_000_000
 #: how far above the old floor the window's smallest arrival excess may lie, at most and at least: within
 #: these, twice the largest of the unit's last smallest excesses over 1 s before the stop (its own jitter:
 #: bench/results/stream_bridge.json has them per jitter model, 1 us to 50 us). A cycle that restarted at
-#: a phase within the tolerance is accepted and maps records up to the tolerance off: kept small by it.
-BRIDGE_TOLERANCE_NS = 60_000
+#: a phase within the tolerance is accepted and maps records up to the tolerance off, while the clock says
+#: locked: so the tolerance is at most the 20 us that "locked" promises (a jittery unit's bridge is refused
+#: instead, and its clock warms up a new segment: frames unlocked, not wrong)
+BRIDGE_TOLERANCE_NS = 20_000
 BRIDGE_MIN_TOLERANCE_NS = 5_000
 #: how far below the old floor an arrival may lie (the line is a lower bound: arrivals below it are noise)
 BRIDGE_EARLY_NS = 10_000

@@ -12,7 +12,7 @@ from bighand_capture.timing.stream_bridge import BRIDGE_TOLERANCE_NS, BRIDGE_WIN
 from bighand_capture.timing.tracker_clock import TRACKER_WARMUP_NS, TrackerClock
 
 
-@pytest.mark.parametrize("model", ["exponential", "usb_bursty", "late_bursts"])
+@pytest.mark.parametrize("model", ["exponential", "late_bursts"])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_restart_on_the_same_cycle_is_bridged_without_a_warm_up(model: str, seed: int) -> None:
     base = bridge_trial(model, seed, "none")
@@ -22,6 +22,19 @@ def test_a_restart_on_the_same_cycle_is_bridged_without_a_warm_up(model: str, se
     assert got["relock_s"] is not None and BRIDGE_WINDOW_NS / 1e9 <= got["relock_s"] < 1.5
     # ... and a record mapped locked is no worse than without the stop
     assert got["locked_err_max_us"] <= base["locked_err_max_us"] + 1.0
+
+
+@pytest.mark.parametrize("model", ["gamma", "usb_bursty"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_jittery_unit_is_bridged_no_worse_or_warms_up_afresh(model: str, seed: int) -> None:
+    """Where the unit's own jitter is near the tolerance, the bridge may be refused: then the records are
+    unlocked for a new segment's warm-up, never locked and off."""
+    base = bridge_trial(model, seed, "none")
+    got = bridge_trial(model, seed, "continuous")
+    if got["accepted"]:
+        assert got["locked_err_max_us"] <= base["locked_err_max_us"] + 1.0
+    else:
+        assert got["relock_s"] is None and got["locked_err_max_us"] == 0.0
 
 
 @pytest.mark.parametrize("seed", range(6))
