@@ -77,10 +77,6 @@ _END = object()
 # first event, in the playback thread, at every loop seam (its 2 s default stalled the played devices for
 # ~0.5 s per pass and starved the service's threads in one burst: issue 14 item 9)
 REORDER_WINDOW_NS = 250_000_000
-# Read-ahead: a thread of its own reads, decodes and merges the session this many events ahead of the
-# playback thread (~0.9 s of the demo session), so a device's reader opening its next pass (decoding its
-# first chunks) does not hold up the events of the others: the played devices stay on time
-PREFETCH_EVENTS = 512
 
 
 @dataclass
@@ -122,10 +118,7 @@ class MockWorld:
         self.loops_done = 0  # passes of the session every device has begun (beyond the first)
         self._passes: dict[str, int] = {}
         self.events = 0
-        self._play_cpu_s = 0.0  # CPU time of the playback and reading threads (the simulated hardware)
-        self._read_cpu_s = 0.0
-        self._ahead: queue.Queue[Any] = queue.Queue(PREFETCH_EVENTS)
-        self._reader: threading.Thread | None = None
+        self.cpu_s = 0.0  # CPU time of the playback thread (the simulated hardware, not the service)
         self._go = threading.Event()  # playback starts when set (hold() / release())
         self._go.set()
         self._scan()
@@ -259,22 +252,11 @@ class MockWorld:
                 pass
         if self._thread is not None:
             self._thread.join(5)
-        if self._reader is not None:
-            self._reader.join(5)
-
-    @property
-    def cpu_s(self) -> float:
-        """CPU seconds of the playback and reading threads (the simulated hardware, not the service)."""
-        return self._play_cpu_s + self._read_cpu_s
 
     def _put(self, dev: _Device, item: Any) -> bool:
-        return self._offer(dev.q, item)
-
-    def _offer(self, q: queue.Queue[Any], item: Any) -> bool:
-        """``item`` into ``q`` unless stopping first."""
         while not self._stop.is_set():
             try:
-                q.put(item, timeout=0.1)
+                dev.q.put(item, timeout=0.1)
                 return True
             except queue.Full:
                 continue
@@ -324,55 +306,22 @@ class MockWorld:
         with item ``("read", host, data, flags)``, ``("frame", frame)`` or ``("unplugged", host)``. What the
         playback thread hands out, and in this order; ``loops_done`` counts the passes every device began."""
         base = self._base_ns() if base is None else base
-        for name, host, k, item in self._merged(base):
-            self._played(name, host, k)
-            yield name, item
-
-    def _played(self, name: str, host: int, k: int) -> None:
-        """Device ``name``'s event of pass ``k`` at ``host`` ns is handed out: the clock and loop count follow."""
-        self._virtual_now = host
-        self._passes[name] = k
-        self.loops_done = min(self._passes.values())
-
-    def _merged(self, base: int) -> Iterator[tuple[str, int, int, Any]]:
-        """``(device name, host ns, pass, item)`` in schedule order, with no effect on the world's state."""
         names = [n for n in self.device_names if n in self._devices]
         streams = [self._tagged(i, name, base) for i, name in enumerate(names)]
         for host, _i, name, k, (ev, recorded) in heapq.merge(*streams):
+            self._virtual_now = host
             t_rel = (host - base - round(k * self.shift_ns[name])) - self.first_ns + k * self.loop_shift_ns
+            self._passes[name] = k
+            self.loops_done = min(self._passes.values())
             if self._active(name, "unplug", t_rel):
-                yield name, host, k, ("unplugged", host)
+                yield name, ("unplugged", host)
             elif isinstance(ev, TrackerRead):
                 flags = dict(recorded)
                 for f in self._active(name, "flags", t_rel):
                     flags[f.port] = flags.get(f.port, SensorFlags.NONE) | f.flags
-                yield name, host, k, ("read", host, ev.data, flags)
+                yield name, ("read", host, ev.data, flags)
             else:
-                yield name, host, k, ("frame", ev.frame)
-
-    def _read_ahead(self, base: int) -> None:
-        """The reading thread: the merged schedule into ``_ahead``, then _END (or the exception raised)."""
-        end: Any = _END
-        try:
-            for n, entry in enumerate(self._merged(base)):
-                if not self._offer(self._ahead, entry):
-                    return
-                if not n % 256:
-                    self._read_cpu_s = time.thread_time()
-        except Exception as exc:  # noqa: BLE001 - handed to playback, which logs it and ends the devices
-            end = exc
-        finally:
-            self._read_cpu_s = time.thread_time()
-            self._offer(self._ahead, end)
-
-    def _next_ahead(self) -> Any:
-        """The next entry of the reading thread (_END when stopping)."""
-        while not self._stop.is_set():
-            try:
-                return self._ahead.get(timeout=0.1)
-            except queue.Empty:
-                continue
-        return _END
+                yield name, ("frame", ev.frame)
 
     def _run(self) -> None:
         while not self._go.wait(0.1):
@@ -381,28 +330,23 @@ class MockWorld:
         # real-time pace: the session's clock starts when playback does, unless the pre-roll fixed it already
         # (then the first events are late by the hold, and played at once until caught up)
         base = self._base_ns()
-        self._reader = threading.Thread(target=self._read_ahead, args=(base,), name="mock-world-read", daemon=True)
-        self._reader.start()
         try:
-            while (entry := self._next_ahead()) is not _END:
-                if isinstance(entry, BaseException):
-                    raise entry
-                name, host, k, item = entry
+            for name, item in self.schedule(base):
                 if self._stop.is_set():
                     return
                 if self.pace == "realtime":
+                    host = item[1].host_ns if item[0] == "frame" else item[1]
                     delay = (host - time.monotonic_ns()) / 1e9
                     if delay > 0 and self._stop.wait(delay):
                         return
-                self._played(name, host, k)
                 self._put(self._devices[name], item)
                 self.events += 1
                 if not self.events % 256:
-                    self._play_cpu_s = time.thread_time()
+                    self.cpu_s = time.thread_time()
         except Exception:  # the mock hardware failing must end the devices, not hang them
             log.exception("mock session playback failed")
         finally:
-            self._play_cpu_s = time.thread_time()
+            self.cpu_s = time.thread_time()
             for dev in self._devices.values():
                 self._put(dev, _END)
 

@@ -52,8 +52,8 @@ def test_the_bundled_session_starts_locked_and_loops_without_a_loss(make_config)
         assert st["sync"]["paired"] == st["sync"]["decided"] > 400
         assert not [a for a in st["alerts"] if a["key"].startswith(("timing", "devices", "sync"))], st["alerts"]
         built.service.handle({"cmd": "record.start", "subject": "s01", "session": "warm"})  # no refusal
-        n = built.world.loops_done
-        wait_for(lambda: built.world.loops_done >= n + 1, what="a loop recorded")
+        n = built.world.loops_done  # the take started somewhere in pass n (how far in depends on the machine)
+        wait_for(lambda: built.world.loops_done >= n + 2, what="a whole loop recorded")
         session = built.pipeline.stop_recording("test")
         for _ in range(2):  # right after the stop (the next epoch's clocks being warmed) and a loop later
             st = built.service.status()
