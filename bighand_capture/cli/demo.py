@@ -149,7 +149,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise CliError(f"cannot start the demo service: {exc}") from None
     try:
         # cold: the clocks have seen nothing yet, so the start is forced (an operator would wait for "ready")
-        service.handle({"cmd": "record.start", "subject": "demo", "session": "demo", "mode": "schemed",
+        # the bundled hand model's subject: the take is of that hand (any other name is warned about)
+        subject = getattr(loaded.shape, "subject", None) or "demo"
+        service.handle({"cmd": "record.start", "subject": subject, "session": "demo", "mode": "schemed",
                         "force": bool(args.cold)})
         service.handle({"cmd": "mark", "text": "demo: recording started"})
         built.world.release()
