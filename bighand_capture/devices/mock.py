@@ -162,6 +162,16 @@ class MockWorld:
         self.shift_ns = {name: float(meta.get(f"config.mock.loop.{name}.shift_ns", default)) for name in count}
         self.camera_device_shift_ns = float(meta.get("config.mock.loop.camera.device_shift_ns", self.shift_ns.get("camera", default)))
         self.camera_sequence_shift = int(float(meta.get("config.mock.loop.camera.sequence_shift", 0)))
+        # One shift for every device, or what the camera shows and what the tracker says drift apart by the
+        # difference each loop (0.6 ms per loop in the demo session: 0.5 s after an hour, which the live
+        # latency estimate reported). The trackers' shift (a whole number of their report periods, which
+        # their counter-based clocks need) is the one; the camera, timed by its own device clock, sees one
+        # frame interval per loop longer or shorter by the difference, its device time shifted alike.
+        tracker_shifts = {v for k, v in self.shift_ns.items() if k.startswith("tracker")}
+        if "camera" in self.shift_ns and len(tracker_shifts) == 1:
+            common = tracker_shifts.pop()
+            self.camera_device_shift_ns *= common / self.shift_ns["camera"]
+            self.shift_ns["camera"] = common
         self.loop_shift_ns = max(self.shift_ns.values())  # session time of one loop (fault schedule)
         self.span_ns = span
         self.counts = count

@@ -45,7 +45,8 @@ def _host(item: tuple) -> int:
 def test_every_event_is_handed_out_at_its_arrival_time_over_many_loops(session: Path) -> None:
     world = _world(session)
     shifts = world.shift_ns
-    assert shifts["camera"] != shifts["tracker0"]  # the premise: the devices loop with different periods
+    # every device loops alike: the camera's images and the tracker's poses stay the same session instant
+    assert len(set(shifts.values())) == 1
     handed = []  # (device, host ns) in the order the playback hands them out
     frames = []
     for name, item in world.schedule(base=0):
@@ -69,8 +70,13 @@ def test_every_event_is_handed_out_at_its_arrival_time_over_many_loops(session: 
     assert len(frames) >= LOOPS * per_pass
     seq = [s for _, _, s in frames]
     assert seq == list(range(seq[0], seq[0] + len(seq)))
-    dev_steps = {b[1] - a[1] for a, b in zip(frames, frames[1:], strict=False)}
-    assert max(dev_steps) - min(dev_steps) <= 1  # nominal 1/60 s, rounded to the ns
+    steps = [b[1] - a[1] for a, b in zip(frames, frames[1:], strict=False)]
+    inside = {d for i, d in enumerate(steps) if (i + 1) % per_pass}  # steps within a pass
+    assert max(inside) - min(inside) <= 1  # nominal 1/60 s, rounded to the ns
+    seams = [d for i, d in enumerate(steps) if not (i + 1) % per_pass]  # one per loop boundary
+    # at a seam the device clock moves as far as the host clock (the common shift): off the nominal step by
+    # less than half a tracker report period, and the same at every seam
+    assert seams and all(abs(d - min(inside)) < 700_000 for d in seams) and max(seams) - min(seams) <= 1
     first, last = frames[:per_pass], frames[(LOOPS - 1) * per_pass: LOOPS * per_pass]
     # the camera's arrival times in pass LOOPS-1 are its pass-0 times shifted by exactly its own periods
     assert [h - round((LOOPS - 1) * shifts["camera"]) for h, _, _ in last] == [h for h, _, _ in first]
