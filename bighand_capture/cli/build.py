@@ -12,7 +12,6 @@ import argparse
 import os
 import textwrap
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from bighand_capture.cli.errors import CliError, UsageError

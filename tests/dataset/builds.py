@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -39,3 +41,24 @@ def tree(root: Path) -> dict[str, str]:
 def staging_left(root: Path) -> list[str]:
     """Staging folders of unfinished units under ``root``."""
     return [str(p) for p in root.rglob("*.partial-*")]
+
+
+def kill_after_completions(argv: list[str], n: int, env: dict[str, str] | None = None) -> int:
+    """Run a build CLI in its own process group and SIGKILL the group once ``n`` files completed (its
+    result lines, " -> "); returns the completions seen (n unless the build ended first)."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            start_new_session=True, env=env)
+    assert proc.stdout is not None
+    completed = 0
+    try:
+        for line in proc.stdout:  # each file's first result line is its completion event
+            completed += " -> " in line
+            if completed == n:
+                os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-build
+                break
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        proc.stdout.close()
+    return completed

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +15,7 @@ import pytest
 from bighand_capture.cli.main import main as cli_main
 from bighand_capture.recording.export import export_file, file_sha256
 
-from .builds import make_recordings, staging_left, tree
+from .builds import kill_after_completions, make_recordings, staging_left, tree
 
 
 @pytest.fixture(scope="module")
@@ -97,21 +96,7 @@ def test_a_killed_build_redoes_only_unfinished_files_to_the_same_bytes(tmp_path:
     out = tmp_path / "ds"
     argv = [sys.executable, "-m", "bighand_capture.cli.main", "export", *map(str, recs), "-o", str(out),
             "--jobs", "1"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, start_new_session=True)
-    assert proc.stdout is not None
-    completed = 0
-    try:
-        for line in proc.stdout:  # each file's first result line is its completion event
-            completed += " -> " in line
-            if completed == 2:
-                os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool worker, mid-build
-                break
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        proc.stdout.close()
-    assert completed == 2
+    assert kill_after_completions(argv, 2) == 2
     finals = [p.parent for p in out.rglob(".complete")]
     assert 2 <= len(finals) < len(recs)  # killed midway: some files done, some not
     for d in out.glob("*/*/*"):  # every folder in place is whole: unfinished work is only in staging

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import signal
-import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +16,7 @@ import pytest
 
 from bighand_capture.cli.main import main as cli_main
 
-from .builds import make_recordings, staging_left, tree
+from .builds import kill_after_completions, make_recordings, staging_left, tree
 
 pytestmark = [pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="the [ray] extra is not installed"),
               pytest.mark.timeout(600)]
@@ -72,22 +70,7 @@ def test_a_ray_build_whose_driver_is_killed_resumes_to_the_same_bytes(
     out = tmp_path / "ds"
     argv = [sys.executable, "-m", "bighand_capture.cli.main", "export", *map(str, recordings), "-o", str(out),
             "--ray", ray_address]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            start_new_session=True, env={**os.environ, **RAY_ENV})
-    assert proc.stdout is not None
-    completed = 0
-    try:
-        for line in proc.stdout:
-            completed += " -> " in line
-            if completed == 1:
-                os.killpg(proc.pid, signal.SIGKILL)  # the driver: Ray then drops its running tasks
-                break
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        proc.stdout.close()
-    assert completed == 1
+    assert kill_after_completions(argv, 1, env={**os.environ, **RAY_ENV}) == 1  # Ray then drops its tasks
     done_before = {str(p.parent.relative_to(out)) for p in out.rglob(".complete")}
     assert 1 <= len(done_before) < len(recordings)
     assert cli_main(["export", *map(str, recordings), "-o", str(out), "--ray"]) == 0
