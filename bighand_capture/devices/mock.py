@@ -18,7 +18,8 @@ loop periods differ: a file-order playback made the demo camera 0.6 ms later per
 
 Faults for tests (the lowest layer, so the pipeline's own handling is what is exercised):
 ``unplug(device, at_ns, duration_ns)`` makes the device raise ``DeviceDisconnected`` and lose its events
-for that span; ``sensor_flags(unit, port, flags, at_ns, duration_ns)`` marks that sensor's records
+for that span; ``stall(at_s, duration_s)`` stops the camera's frames without a sequence gap;
+``sensor_flags(unit, port, flags, at_ns, duration_ns)`` marks that sensor's records
 (e.g. NOT_ATTACHED) the way unit control does through ``RecordDecoder.set_port_flags``.
 
 Recorded health flags: a recording made on the hardware path carries the driver's flag changes
@@ -59,6 +60,7 @@ from bighand_capture.devices.sources import (
 )
 from bighand_capture.timing.preroll import ClockPreroll
 from drivers.depth.frame import DepthFrame, FrameFlags
+from drivers.depth.reader import StallDetector
 from drivers.trakstar.decoder import RecordDecoder
 from drivers.trakstar.types import (
     DEFAULT_MATRIX_CONVENTION,
@@ -201,6 +203,11 @@ class MockWorld:
         """Unplug ``device`` (tracker0, tracker1, camera) ``at_s`` into the session for ``duration_s``."""
         self._faults.append(_Fault("unplug", device, int(at_s * 1e9), int((at_s + duration_s) * 1e9)))
 
+    def stall(self, at_s: float, duration_s: float) -> None:
+        """The camera sends nothing from ``at_s`` for ``duration_s``, then goes on: its frames of that span are
+        never made, so its sequence count does not advance (no sequence gap), while device time does."""
+        self._faults.append(_Fault("stall", "camera", int(at_s * 1e9), int((at_s + duration_s) * 1e9)))
+
     def sensor_flags(self, unit: int, port: int, flags: SensorFlags, at_s: float, duration_s: float) -> None:
         """Mark unit/port records with ``flags`` from ``at_s`` for ``duration_s`` (health reported by the unit)."""
         self._faults.append(_Fault("flags", f"tracker{unit}", int(at_s * 1e9), int((at_s + duration_s) * 1e9),
@@ -318,6 +325,7 @@ class MockWorld:
         base = self._base_ns() if base is None else base
         names = [n for n in self.device_names if n in self._devices]
         streams = [self._tagged(i, name, base) for i, name in enumerate(names)]
+        stalled = 0  # camera frames never made (stall faults): later frames' sequence numbers are that much lower
         for host, _i, name, k, (ev, recorded) in heapq.merge(*streams):
             self._virtual_now = host
             t_rel = (host - base - round(k * self.shift_ns[name])) - self.first_ns + k * self.loop_shift_ns
@@ -330,7 +338,10 @@ class MockWorld:
                 for f in self._active(name, "flags", t_rel):
                     flags[f.port] = flags.get(f.port, SensorFlags.NONE) | f.flags
                 yield name, ("read", host, ev.data, flags)
+            elif self._active(name, "stall", t_rel):
+                stalled += 1
             else:
+                ev.frame.sequence -= stalled
                 yield name, ("frame", ev.frame)
 
     def _run(self) -> None:
@@ -484,6 +495,8 @@ class MockDepthSource(DepthSource):
         self.expected_hz = expected_hz
         self._unplugged = False
         self._last_seq: int | None = None
+        self._stall = StallDetector()
+        self.stalls = 0
 
     def open(self) -> None:
         self.world.start()
@@ -508,6 +521,8 @@ class MockDepthSource(DepthSource):
             frame.dropped_before = frame.sequence - self._last_seq - 1
             frame.flags |= FrameFlags.DROPPED_BEFORE
         self._last_seq = frame.sequence
+        if self._stall.check(frame, self.expected_hz):
+            self.stalls += 1
         return frame
 
     def close(self) -> None:

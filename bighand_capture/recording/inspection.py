@@ -10,6 +10,7 @@ import numpy as np
 
 from bighand_capture.recording import schemas as S
 from bighand_capture.recording.reader import RecordingReader
+from drivers.depth.frame import FrameFlags
 
 NO_GAP = np.iinfo(np.int64).min
 """``sensor_gap_ns`` placeholder of a sensor without a usable record (``bighand_capture.sync.synchroniser.NO_GAP``;
@@ -37,6 +38,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
     depth_seq: list[int] = []
     depth_first = depth_last = None  # capture times (log times) of the first and last depth frame, ns
     dropped_before = 0
+    stalls = 0
     samples = 0
     codec = Counter()
     markers: list[dict[str, Any]] = []
@@ -72,6 +74,8 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
             depth_first = t if depth_first is None else min(depth_first, t)
             depth_last = t if depth_last is None else max(depth_last, t)
             dropped_before += msg.dropped_before
+            if msg.flags & FrameFlags.STALLED_BEFORE:
+                stalls += 1
             codec[msg.codec] += 1
         elif topic == S.TOPIC_TRACKER_SAMPLES:
             samples += len(msg.unit)
@@ -99,6 +103,7 @@ def inspect_recording(paths: list[Path]) -> dict[str, Any]:
             else None,
             "sequence_gaps_frames": seq_missing,
             "dropped_before_reported": dropped_before,
+            "stalls": stalls,  # frames flagged STALLED_BEFORE: the camera sent nothing for a while
         },
         "tracker_samples": samples,
         "markers": sorted(markers, key=lambda m: m["log_time_ns"]),
@@ -179,7 +184,7 @@ def format_report(r: dict[str, Any]) -> str:
     fps = f"{d['fps']:.2f}" if d["fps"] else "-"
     lines.append(
         f"depth: {d['frames']} frames ({fps} fps), codec {_counts(d['codec'])}, "
-        f"sequence gaps {d['sequence_gaps_frames']}"
+        f"sequence gaps {d['sequence_gaps_frames']}, stalls {d['stalls']}"
     )
     f = r["frames"]
     lines.append(

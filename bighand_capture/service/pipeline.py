@@ -50,7 +50,7 @@ from bighand_capture.service.queues import BoundedQueue
 from bighand_capture.service.sessions import SessionInfo
 from bighand_capture.service.status import RateMeter
 from bighand_capture.timing.preroll import ClockPreroll
-from drivers.depth.frame import DepthFrame
+from drivers.depth.frame import DepthFrame, FrameFlags
 from drivers.trakstar.types import SensorFlags
 
 log = logging.getLogger(__name__)
@@ -122,6 +122,8 @@ class DeviceStats:
     drops: int = 0  # lost on the device side (records lost before, frame sequence gaps)
     reconnects: int = 0
     disconnects: int = 0
+    gaps: int = 0  # time gaps no lost item explains: camera stalls (FrameFlags.STALLED_BEFORE), tracker streams restarted
+    longest_gap_ns: int = 0
     overflow: int = 0  # items this reader could not hand on (a full queue)
     last_error: str | None = None
     rate: RateMeter = field(default_factory=RateMeter)
@@ -150,7 +152,10 @@ class DeviceThread:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"reader-{source.name}", daemon=True)
         self.ended = threading.Event()  # set when the source ended (mock session over) or the thread exits
-        self._drop_hist: deque[tuple[int, int]] = deque(maxlen=64)  # (ns, drops) about once a second
+        self._drop_hist: deque[tuple[int, int, int]] = deque(maxlen=64)  # (host ns, drops, gaps), ~1/s of items
+        self._unit_host_ns: dict[int, int] = {}  # tracker: host time of each unit's latest read
+        self._gone_since_ns: int | None = None  # when the device was unplugged, until its next item
+        self.pending_gap: str | None = None  # the gap the item being delivered ends (a /session/markers "gap")
 
     @property
     def name(self) -> str:
@@ -209,6 +214,8 @@ class DeviceThread:
                 try:
                     item = self.source.read(0.2)
                 except DeviceDisconnected as exc:
+                    if self._gone_since_ns is None:
+                        self._gone_since_ns = self.clock_ns()
                     self.stats.disconnects += 1
                     self.stats.state = "disconnected"
                     self.stats.last_error = str(exc)
@@ -252,6 +259,12 @@ class DeviceThread:
     def _count(self, item: Any) -> None:
         st = self.stats
         st.items += 1
+        hist = self._drop_hist
+        if not hist or item.host_ns - hist[-1][0] >= 1_000_000_000:  # before this item's counts: "recent" holds it
+            hist.append((item.host_ns, st.drops, st.gaps))
+        if self._gone_since_ns is not None:
+            gap_ns, self._gone_since_ns = item.host_ns - self._gone_since_ns, None
+            self._note_gap(f"{self.name}: nothing for {gap_ns / 1e6:.0f} ms (unplugged, reconnected)", gap_ns)
         if isinstance(item, TrackerChunk):
             n = len(item.records)
             st.records += n
@@ -259,9 +272,28 @@ class DeviceThread:
                 if r.flags & SensorFlags.RECORDS_LOST_BEFORE:
                     st.drops += 1
             st.rate.add(item.host_ns, n)
+            before_ns = self._unit_host_ns.get(item.unit)
+            self._unit_host_ns[item.unit] = item.host_ns
+            if item.stream_restarted and not item.stream_resumed:  # a reconnect or reconfiguration: a gap
+                gap_ns = item.host_ns - before_ns if before_ns is not None else 0
+                self._note_gap(f"{self.name} unit {item.unit}: stream restarted after {gap_ns / 1e6:.0f} ms "
+                               "(new clock segment)", gap_ns)
         else:
             st.drops += item.dropped_before
             st.rate.add(item.host_ns, 1)
+            if item.flags & FrameFlags.STALLED_BEFORE:
+                gap_ns = int(item.metadata.get("stall_ns", 0))
+                self._note_gap(f"{self.name}: no frame for {gap_ns / 1e6:.0f} ms before sequence {item.sequence} "
+                               f"({item.dropped_before} lost): the camera stalled", gap_ns)
+
+    def _note_gap(self, text: str, gap_ns: int) -> None:
+        """A stall or a restarted stream: counted, told to the log (and the open recording's /log), and
+        marked in the recording by the delivery of the item that ends it."""
+        st = self.stats
+        st.gaps += 1
+        st.longest_gap_ns = max(st.longest_gap_ns, gap_ns)
+        self.pending_gap = text
+        self.on_event("warning", text)
 
     def status(self, now_ns: int) -> dict[str, Any]:
         st = self.stats
@@ -284,14 +316,17 @@ class DeviceThread:
             "drops": st.drops,
             "reconnects": st.reconnects,
             "disconnects": st.disconnects,
+            "gaps": st.gaps,
+            "longest_gap_ms": round(st.longest_gap_ns / 1e6, 1),
             "overflow": st.overflow,
             "last_error": st.last_error,
         }
+        # the counts about once a second of the device's own time (sampled as items come, whoever asks for
+        # status and when): what was counted in the last ~10 s is what the alert looks at
         hist = self._drop_hist
-        if not hist or now_ns - hist[-1][0] >= 1_000_000_000:
-            hist.append((now_ns, st.drops))
-        base = next((v for t, v in reversed(hist) if now_ns - t >= RECENT_NS), hist[0][1])
-        d["drops_recent"] = st.drops - base  # lost in the last ~10 s: what the alert looks at
+        base = next((h for h in reversed(hist) if now_ns - h[0] >= RECENT_NS), hist[0] if hist else (0, 0, 0))
+        d["drops_recent"] = st.drops - base[1]  # lost in the last ~10 s: what the alert looks at
+        d["gaps_recent"] = st.gaps - base[2]
         d.update(src.counters())
         return d
 
@@ -446,6 +481,11 @@ class Pipeline:
                 item = thread.adopt_epoch(e, item)
             rec = self.recorder
             recorded = False
+            gap, thread.pending_gap = thread.pending_gap, None
+            if gap is not None:
+                self.to_live("put_marker", item.host_ns, gap, "gap")
+                if rec is not None and e == self.raw_epoch:
+                    rec.put_protocol_marker(item.host_ns, "gap", gap)
             if rec is not None and e == self.raw_epoch:
                 if isinstance(item, TrackerChunk):
                     rec.put_tracker_raw(item)

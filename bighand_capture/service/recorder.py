@@ -165,7 +165,8 @@ class SessionRecorder:
         return self._count(self.writer.put_log(capture_ns, level.upper(), name, text))
 
     def put_protocol_marker(self, capture_ns: int, kind: str, text: str) -> bool:
-        """A capture-protocol event (kind ``transition``, text its JSON) on /session/markers."""
+        """An event of ``kind`` on /session/markers: a capture-protocol ``transition`` (text its JSON), a
+        device ``gap`` (a camera stall, a restarted tracker stream)."""
         return self._count(self.writer.put_marker(capture_ns, kind, text))
 
     def put_protocol_coverage(self, capture_ns: int, snapshot: dict[str, Any]) -> bool:

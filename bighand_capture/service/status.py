@@ -142,6 +142,9 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
         if recent:
             add(AMBER, f"devices.{name}.drops", f"{name} lost {recent} record(s)/frame(s) in the last 10 s "
                                                 f"({dev.get('drops')} in all)")
+        if dev.get("gaps_recent"):
+            add(AMBER, f"devices.{name}.gaps", f"{name} delivered nothing for {dev.get('longest_gap_ms')} ms at most "
+                                               f"({dev['gaps_recent']} gap(s) in the last 10 s, {dev.get('gaps')} in all)")
     for s in status.get("sensors", []):
         name = s.get("name", "?")
         if s.get("attached") is False:

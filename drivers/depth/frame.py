@@ -26,6 +26,7 @@ class FrameFlags(enum.IntFlag):
     CORRUPT = 0x2  # the driver or reader marked the buffer as erroneous
     AFTER_RECONNECT = 0x4  # first frame after an unplug/replug
     TIMESTAMP_UNTRUSTED = 0x8  # device timestamp missing or implausible
+    STALLED_BEFORE = 0x10  # no frame for longer than the frames lost explain: the camera stalled (``metadata["stall_ns"]``)
 
 
 @dataclass(slots=True)

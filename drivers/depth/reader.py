@@ -4,7 +4,8 @@ Life cycle: ``open()`` (claims the device, negotiates the format) -> ``start()``
 ``read()`` repeatedly (or iterate) -> ``stop()`` (streaming off) -> ``close()``. ``with reader:`` opens and
 starts on entry, stops and closes on exit. ``read()`` never returns a frame twice and never hides a
 problem: lost frames are counted (``stats.drops``) and flagged on the next frame
-(``FrameFlags.DROPPED_BEFORE`` + ``dropped_before``).
+(``FrameFlags.DROPPED_BEFORE`` + ``dropped_before``); a stall (no frame for a long time, no frame lost: a
+camera that stopped sending) is flagged on the frame that ends it (``FrameFlags.STALLED_BEFORE``).
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 
 from drivers.depth.errors import EndOfStream
-from drivers.depth.frame import DepthFrame
+from drivers.depth.frame import DepthFrame, FrameFlags
 
-__all__ = ["DepthReader", "ReaderStats", "SequenceTracker"]
+__all__ = ["DepthReader", "ReaderStats", "SequenceTracker", "StallDetector"]
 
 
 @dataclass(slots=True)
@@ -33,6 +34,7 @@ class ReaderStats:
     eagain: int = 0  # dequeue attempts that found no buffer ready (spurious wake-ups)
     metadata_missing: int = 0  # frames for which the optional metadata stream had no entry
     queue_overflows: int = 0  # frames the reader's own queue had no room for (also seen as drops)
+    stalls: int = 0  # frames flagged STALLED_BEFORE (the camera sent nothing for a while, lost nothing)
 
     def as_dict(self) -> dict[str, int]:
         """Plain dict of the counters (JSON-ready)."""
@@ -69,6 +71,48 @@ class SequenceTracker:
             self.resets += 1  # went backwards: device reset
             return 0
         return delta - 1
+
+
+class StallDetector:
+    """Flags the frame that ends a stall: a time since the previous frame that the frames lost before it do
+    not explain (a camera that stopped sending keeps its sequence count, so no sequence gap shows it).
+
+    Measured on the device clock when both frames carry a trusted timestamp on the same clock (precise: a
+    stall is more than ``device_limit_intervals`` frame intervals beyond the lost frames' time), else on
+    host arrival, where scheduling delays reach hundreds of ms on a loaded machine (then more than
+    ``host_limit_ns``). The first frame after a reconnect is not checked (its gap is the reconnect's).
+    """
+
+    def __init__(self, device_limit_intervals: float = 2.0, host_limit_ns: int = 250_000_000) -> None:
+        self.device_limit_intervals = device_limit_intervals
+        self.host_limit_ns = host_limit_ns
+        self._last: DepthFrame | None = None
+
+    def reset(self) -> None:
+        """Forget the previous frame (a restart of the stream)."""
+        self._last = None
+
+    def check(self, frame: DepthFrame, fps: float) -> int:
+        """Flag ``frame`` STALLED_BEFORE (gap in ``metadata["stall_ns"]``) when a stall ends at it; return
+        the gap in ns, 0 when none."""
+        last, self._last = self._last, frame
+        if last is None or frame.flags & FrameFlags.AFTER_RECONNECT or fps <= 0:
+            return 0
+        interval_ns = 1e9 / fps
+        explained_ns = (frame.dropped_before + 1) * interval_ns
+        untrusted = FrameFlags.TIMESTAMP_UNTRUSTED
+        if (frame.device_time_ns is not None and last.device_time_ns is not None and frame.domain == last.domain
+                and not (frame.flags | last.flags) & untrusted):
+            gap_ns = frame.device_time_ns - last.device_time_ns
+            limit_ns = self.device_limit_intervals * interval_ns
+        else:
+            gap_ns = frame.host_ns - last.host_ns
+            limit_ns = max(self.host_limit_ns, self.device_limit_intervals * interval_ns)
+        if gap_ns - explained_ns <= limit_ns:
+            return 0
+        frame.flags |= FrameFlags.STALLED_BEFORE
+        frame.metadata["stall_ns"] = int(gap_ns)
+        return int(gap_ns)
 
 
 class DepthReader(abc.ABC):

@@ -46,7 +46,7 @@ from drivers.depth.errors import (
     UnsupportedFormatError,
 )
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
-from drivers.depth.reader import DepthReader, SequenceTracker
+from drivers.depth.reader import DepthReader, SequenceTracker, StallDetector
 
 __all__ = [
     "import_pyrealsense2",
@@ -200,6 +200,7 @@ class RealSenseReader(DepthReader):
         self._sensor: Any = None
         self._profile: Any = None
         self._seq = SequenceTracker(64)
+        self._stall = StallDetector()
         self.depth_scale_m = 0.001
         self.device_name = ""
         self.serial = ""
@@ -294,6 +295,7 @@ class RealSenseReader(DepthReader):
         self._eof.clear()
         self._stop_event.clear()
         self._seq.reset()
+        self._stall.reset()
         if self._playback is not None:
             def on_status(status: Any) -> None:
                 if status == rs.playback_status.stopped:
@@ -458,6 +460,9 @@ class RealSenseReader(DepthReader):
             df.flags |= FrameFlags.DROPPED_BEFORE
             df.dropped_before = dropped
             self.stats.drops += dropped
+        fps = self.fps or (self._profile.fps() if self._profile is not None else 0)
+        if self._stall.check(df, fps):
+            self.stats.stalls += 1
         self.stats.frames += 1
         return df
 

@@ -65,7 +65,7 @@ from drivers.depth.errors import (
     UnsupportedFormatError,
 )
 from drivers.depth.frame import DepthFrame, FrameFlags, TimestampDomain
-from drivers.depth.reader import DepthReader, SequenceTracker
+from drivers.depth.reader import DepthReader, SequenceTracker, StallDetector
 
 __all__ = [
     "OsLayer",
@@ -425,6 +425,7 @@ class V4L2DepthReader(DepthReader):
         self._meta: _Stream | None = None
         self._meta_by_seq: dict[int, list[dict[str, int]]] = {}
         self._seq = SequenceTracker(32)
+        self._stall = StallDetector()
         self._seq_offset = 0
         self._last_out_seq: int | None = None
         self._last_device_ns: int | None = None
@@ -867,6 +868,7 @@ class V4L2DepthReader(DepthReader):
         if self._rebase_pending:  # restarted by the user (stop/start): continue the count, no drop
             self._rebase_pending = False
             self._seq.reset()
+            self._stall.reset()  # the user's pause is not the camera's stall
             assert self._last_out_seq is not None
             self._seq_offset = self._last_out_seq + 1 - seq_driver
         dropped = self._seq.update(seq_driver)
@@ -928,7 +930,7 @@ class V4L2DepthReader(DepthReader):
         self._last_out_seq = sequence
         if ts_ns:
             self._last_device_ns = ts_ns
-        return DepthFrame(
+        frame = DepthFrame(
             depth=depth,
             depth_scale_m=self.depth_scale_m,
             width=self.width,
@@ -944,6 +946,9 @@ class V4L2DepthReader(DepthReader):
             metadata=md,
             untrusted_prefix_px=prefix,
         )
+        if self._stall.check(frame, self.fps):
+            self.stats.stalls += 1
+        return frame
 
     def _copy_planes(self, buf: Any) -> np.ndarray:
         """(planes, height, width) uint16 copied from the mapped buffer in one pass."""

@@ -49,6 +49,20 @@ def test_software_device_round_trip(tmp_path: pathlib.Path, domain: TimestampDom
 
 
 @needs_rs
+def test_a_stall_without_a_sequence_gap_is_flagged(tmp_path: pathlib.Path) -> None:
+    frames = make_frames(TimestampDomain.HARDWARE, list(range(6)))
+    for f in frames[3:]:
+        f.device_time_ns += 1_000_000_000  # the camera sent nothing for a second, and lost no frame number
+    path = tmp_path / f"stall{rsmod.recording_extension()}"
+    rsmod.write_software_recording(path, frames)
+    with rsmod.RealSenseReader(str(path)) as r:
+        back = list(r)
+    assert [bool(f.flags & FrameFlags.STALLED_BEFORE) for f in back] == [False, False, False, True, False, False]
+    assert abs(back[3].metadata["stall_ns"] - 1_016_667_000) < 1_000_000  # ms precision in the recording
+    assert r.stats.stalls == 1 and r.stats.drops == 0
+
+
+@needs_rs
 def test_playback_keeps_every_frame_with_a_tiny_queue(tmp_path: pathlib.Path) -> None:
     frames = make_frames(TimestampDomain.HARDWARE, list(range(40)))
     path = tmp_path / f"many{rsmod.recording_extension()}"

@@ -114,6 +114,25 @@ def test_eagain_and_stall(fake, sr300, rng) -> None:
         b = r.read(5.0)
     assert np.array_equal(a.depth, imgs[0]) and np.array_equal(b.depth, imgs[1])
     assert b.sequence == 1 and b.dropped_before == 0
+    # no sequence gap shows it, so the time does: the frame that ends the stall is flagged, with the gap
+    assert not a.flags & FrameFlags.STALLED_BEFORE
+    assert b.flags & FrameFlags.STALLED_BEFORE and not b.flags & FrameFlags.DROPPED_BEFORE
+    assert 2_000_000_000 <= b.metadata["stall_ns"] <= 2_600_000_000  # the stall, and the 0.5 s read that timed out
+    assert r.stats.stalls == 1 and r.stats.drops == 0
+
+
+def test_lost_frames_and_a_steady_stream_are_not_stalls(fake, sr300, rng) -> None:
+    imgs = depth_images(rng, 4, 48, 64)
+    sr300.formats = {"Z16 ": {(64, 48): [60]}}
+    # 30 frames lost in the kernel (their sequence numbers consumed, their time passed): a drop, not a stall
+    period = 16_666_667
+    ts = [3_000_000_000_000 + k * period for k in (0, 1, 32, 33)]
+    sr300.play(*frames_from_arrays(imgs, ts, sequences=[0, 1, 32, 33]))
+    with V4L2DepthReader("/dev/video0", width=64, height=48, os_layer=fake) as r:
+        frames = read_all(r, 4)
+    assert frames[2].flags & FrameFlags.DROPPED_BEFORE and frames[2].dropped_before == 30
+    assert not any(f.flags & FrameFlags.STALLED_BEFORE for f in frames)
+    assert r.stats.stalls == 0
 
 
 def test_sequence_wraps_at_32_bits_without_drops(fake, sr300, rng) -> None:

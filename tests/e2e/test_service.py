@@ -22,6 +22,7 @@ from bighand_capture.dashboard.view import render
 from bighand_capture.control.socket_protocol import ControlClient
 from bighand_capture.service.factory import Built, build_service
 from bighand_capture.service.replay import replay_recording
+from drivers.depth.frame import FrameFlags
 from drivers.trakstar.types import SensorFlags
 from tests.e2e.conftest import wait_for
 
@@ -152,9 +153,38 @@ def test_unplug_replug_gap_is_marked_and_recording_goes_on(service_built) -> Non
     path = Path(summary["files"][0])
     logs = [m.message for _, _, m, _ in RecordingReader(path).iter_messages(["/log"])]
     assert any("tracker0: disconnected" in m for m in logs) and any("tracker0: reconnected" in m for m in logs)
+    gaps = [m.text for _, _, m, _ in RecordingReader(path).iter_messages([S.TOPIC_MARKERS]) if m.kind == "gap"]
+    assert len(gaps) == 1 and gaps[0].startswith("tracker0: nothing for") and dev["tracker0"]["gaps"] == 1
     flags = [f for _, _, m, _ in RecordingReader(path).iter_messages(["/tracker/samples"]) for f in m.flags]
     assert any(f & SensorFlags.AFTER_RECONNECT for f in flags)
     assert inspect_recording([path])["frames"]["by_sync_class"]["paired"] > 150  # before and after the gap
+
+
+def test_a_camera_stall_is_flagged_counted_marked_and_replayed(service_built) -> None:
+    # the camera sends nothing for a second and then goes on numbering its frames as if nothing happened
+    built = service_built(faults=lambda w: w.stall(at_s=1.5, duration_s=1.0))
+    p = built.pipeline
+    built.service.handle({"cmd": "record.start", "subject": "s01", "session": "stall"})
+    play_to_end(built)
+    st = built.service.status()
+    summary = p.stop_recording()
+    camera = {d["name"]: d for d in st["devices"]}["camera"]
+    assert camera["gaps"] == 1 and camera["drops"] == 0
+    assert 1000 <= camera["longest_gap_ms"] <= 1050
+    assert camera["gaps_recent"] == 1 and any(a["key"] == "devices.camera.gaps" for a in st["alerts"])
+    path = Path(summary["files"][0])
+    reader = RecordingReader(path)
+    flagged = [m.sequence for _, _, m, _ in reader.iter_messages([S.TOPIC_DEPTH_META])
+               if m.flags & FrameFlags.STALLED_BEFORE]
+    assert len(flagged) == 1
+    markers = [m for _, _, m, _ in reader.iter_messages([S.TOPIC_MARKERS]) if m.kind == "gap"]
+    assert len(markers) == 1 and f"before sequence {flagged[0]}" in markers[0].text
+    logs = [m.message for _, _, m, _ in reader.iter_messages(["/log"])]
+    assert any("camera: no frame for" in m and "stalled" in m for m in logs)
+    assert inspect_recording([path])["depth"]["stalls"] == 1
+    out = path.with_name("replayed.mcap")
+    replay_recording(path, out)
+    assert annotations(out) == annotations(path)
 
 
 def test_unhealthy_sensor_flags_its_frames(service_built) -> None:
