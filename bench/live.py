@@ -40,7 +40,6 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -110,9 +109,12 @@ def main() -> None:
     python_tids = set()  # every thread of the service before the live view: what is not the live view's
 
     def record_start(session: str) -> None:
+        before = set(task_cpu_s())
         svc.record_start("bench", session, "schemed", force=True)
-        # the recording's own threads (its writer) are the service's, not the live view's
-        python_tids.update(t.native_id for t in threading.enumerate() if t.name != "live")
+        # the threads the recording started (its writer) are the service's, not the live view's; counted by
+        # thread id, since threading.enumerate() also lists foxglove-sdk's native threads once they have
+        # called into Python (its listener callbacks: dummy threads), which made them the service's
+        python_tids.update(set(task_cpu_s()) - before)
 
     results: dict[str, dict] = {}
 

@@ -41,6 +41,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +64,30 @@ def _slope_per_min(samples_1hz: list[float]) -> float:
     if len(samples_1hz) < 3:
         return 0.0
     return float(np.polyfit(np.arange(len(samples_1hz), dtype=np.float64), np.asarray(samples_1hz), 1)[0] * 60.0)
+
+
+class LatencyHistogram:
+    """Latencies in 0.05 ms bins up to 10 s (the last bin holds anything later): percentiles to the bin's
+    resolution in a fixed 1.6 MB, however long the run."""
+
+    BIN_MS = 0.05
+
+    def __init__(self, max_ms: float = 10_000.0) -> None:
+        self.counts = np.zeros(int(max_ms / self.BIN_MS) + 1, np.int64)
+        self.count = 0
+        self.max_ms = 0.0
+
+    def add(self, ms: float) -> None:
+        self.counts[min(max(int(ms / self.BIN_MS), 0), len(self.counts) - 1)] += 1
+        self.count += 1
+        self.max_ms = max(self.max_ms, ms)
+
+    def percentile(self, q: float) -> float | None:
+        """The ``q``-th percentile, ms (the upper edge of its bin); None when empty."""
+        if not self.count:
+            return None
+        k = int(np.searchsorted(np.cumsum(self.counts), q / 100.0 * self.count))
+        return round((k + 1) * self.BIN_MS, 2)
 
 
 def rss_mb() -> float:
@@ -119,13 +144,27 @@ def main() -> None:
     _, loaded = run_checks(cfg)
     built = build_service(cfg, loaded.shape, loaded.calibration, pace="realtime", loop=True)
     svc, p = built.service, built.pipeline
-    lat: list[float] = []
-    arrivals: list[tuple[int, int]] = []  # (frame arrival ns, latency ns) of every frame, for the seam filter
+    # fixed-size histograms, not per-frame lists: an hour's lists grew this process by ~0.5 MB/min, which the
+    # soak's RSS slope then charged to the service
+    lat_all, lat_steady = LatencyHistogram(), LatencyHistogram()
+    recent_ms: deque[float] = deque(maxlen=3600)  # the last minute's frames, for the per-minute p99
+    measuring = threading.Event()  # set after the warm-up
+    world = built.world  # frames arrive at session time + playback offset + loops x the camera's shift
     emit = p._emit
 
     def emit_logged(results: list) -> None:  # the pipeline's own _emit, plus a note per frame
         now = p.clock_ns()
-        arrivals.extend((r.frame_host_ns, now - r.frame_host_ns) for r in results if hasattr(r, "frame_host_ns"))
+        if measuring.is_set():
+            seam_ns = float(world.shift_ns["camera"])
+            first_ns = float(world.first_ns + (world._start_offset_ns or 0))
+            for r in results:
+                if hasattr(r, "frame_host_ns"):
+                    ms = (now - r.frame_host_ns) / 1e6
+                    lat_all.add(ms)
+                    recent_ms.append(ms)
+                    phase_ms = ((r.frame_host_ns - first_ns) % seam_ns) / 1e6
+                    if SEAM_MS < phase_ms < seam_ns / 1e6 - SEAM_MS:
+                        lat_steady.add(ms)
         emit(results)
 
     p._emit = emit_logged
@@ -136,14 +175,13 @@ def main() -> None:
         rss0, cpu0, mock0, t0 = rss_mb(), cpu_s(), built.world.cpu_s, time.monotonic()
         th0 = thread_cpu_s()
         rss_samples = []
-        n_arr0 = len(arrivals)
+        measuring.set()
         alerts_seen: dict[str, dict[str, Any]] = {}  # key -> first message, level, ticks it was up
         per_min: list[dict[str, float]] = []
         minute_cpu, minute_t = cpu_s(), t0
         while time.monotonic() - t0 < args.duration_s:
             time.sleep(1.0)
             svc.tick()  # what the service's main loop does
-            lat.extend(x / 1e6 for x in p.latency_ns_window[-60:])
             rss_samples.append(rss_mb())
             if args.soak:
                 for a in svc.status()["alerts"]:
@@ -155,7 +193,7 @@ def main() -> None:
                     c, now = cpu_s(), time.monotonic()
                     per_min.append({"t_s": round(now - t0), "rss_mb": round(rss_samples[-1], 1),
                                     "cpu_cores_incl_mock": round((c - minute_cpu) / (now - minute_t), 4),
-                                    "latency_ms_p99": round(float(np.percentile(lat[-3600:], 99)), 1) if lat else None,
+                                    "latency_ms_p99": round(float(np.percentile(recent_ms, 99)), 1) if recent_ms else None,
                                     "load_avg_1m": round(os.getloadavg()[0], 2)})
                     minute_cpu, minute_t = c, now
         wall = time.monotonic() - t0
@@ -165,15 +203,6 @@ def main() -> None:
         st = svc.status()
     finally:
         svc.shutdown()
-    a = np.asarray(lat) if lat else np.zeros(1)
-    arr = np.asarray(arrivals[n_arr0:], dtype=np.float64).reshape(-1, 2)
-    world = built.world  # frames arrive at session time + playback offset + loops x the camera's shift
-    seam_ns = float(world.shift_ns["camera"])
-    first_ns = float(world.first_ns + (world._start_offset_ns or 0))
-    phase_ms = ((arr[:, 0] - first_ns) % seam_ns) / 1e6 if len(arr) else np.zeros(0)
-    steady = arr[(phase_ms > SEAM_MS) & (phase_ms < seam_ns / 1e6 - SEAM_MS), 1] / 1e6 if len(arr) else np.zeros(0)
-    if not steady.size:
-        steady = np.zeros(1)
     result = {
         "cpu_cores": round((cpu - mock) / wall, 4),
         "cpu_cores_incl_mock": round(cpu / wall, 4),
@@ -181,14 +210,14 @@ def main() -> None:
         "rss_mb_end": round(rss1, 1),
         "rss_mb_max": round(max(rss_samples), 1),
         # growth over the second half of the soak (least-squares slope of the 1 s samples), so a warm-up
-        # plateau is not mistaken for a leak; includes this bench's own per-frame latency lists (~0.3 MB/min)
+        # plateau is not mistaken for a leak
         "rss_mb_per_min_second_half": round(_slope_per_min(rss_samples[len(rss_samples) // 2 :]), 3),
-        "latency_ms_p50": round(float(np.percentile(a, 50)), 2),
-        "latency_ms_p99": round(float(np.percentile(a, 99)), 2),
-        "latency_ms_p50_steady": round(float(np.percentile(steady, 50)), 2),
-        "latency_ms_p99_steady": round(float(np.percentile(steady, 99)), 2),
-        "latency_ms_max_steady": round(float(steady.max()), 2),
-        "frames_in_seams": int(len(arr) - steady.size) if len(arr) else 0,
+        "latency_ms_p50": lat_all.percentile(50),
+        "latency_ms_p99": lat_all.percentile(99),
+        "latency_ms_p50_steady": lat_steady.percentile(50),
+        "latency_ms_p99_steady": lat_steady.percentile(99),
+        "latency_ms_max_steady": round(lat_steady.max_ms, 2),
+        "frames_in_seams": lat_all.count - lat_steady.count,
         "duration_s": round(wall, 1),
         # per thread (includes the mock playback thread(s), which cpu_cores subtracts)
         "per_thread": {k: round((v - th0.get(k, 0.0)) / wall, 4) for k, v in sorted(th1.items())},
