@@ -232,7 +232,7 @@ def _build(unit: WorkUnit, tmp: Path) -> UnitResult:
                 src = tmp / "re" / f"{first.stem}.mcap"
                 src.parent.mkdir()
                 _replay(unit, first, src, tmp / "options")
-            res = export_file(src, staged.parent, unit.include_invalid, folder=staged)
+            res = export_file(src, staged.parent, unit.include_invalid, folder=staged, staged=True)
             problems = [p.replace(str(src), unit.source) for p in res.problems]
             rec = json.loads((staged / COMPLETE_MARKER).read_text())
             if storage.local_path(unit.source) is None or unit.reannotation.asked():

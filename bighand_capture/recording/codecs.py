@@ -19,6 +19,8 @@ the reader can read.
 
 from __future__ import annotations
 
+import functools
+
 import logging
 import time
 
@@ -363,8 +365,10 @@ def _get_vle(data: np.ndarray, q: int, nnib: int) -> tuple[int, int]:
 
 
 @_njit(boundscheck=True)
-def _rvl_decode(data: np.ndarray, out: np.ndarray) -> int:
-    """Decode into ``out`` (flat uint16); returns pixels written (== out.size), or a negative code:
+def _rvl_decode(data: np.ndarray, out: np.ndarray, lut: np.ndarray) -> int:
+    """Decode into ``out`` (flat uint16), each value mapped through ``lut`` (65536 entries: the identity, or
+    device units to mm, so export needs no second pass; ``lut[0]`` must be 0, as zero runs are written as 0);
+    returns pixels written (== out.size), or a negative code:
     -1 the stream runs short, -2 a run goes past the end of the image (corrupt, or another size),
     -3 a number longer than 60 bits (corrupt), -4 data left after the last pixel (another size).
 
@@ -392,7 +396,7 @@ def _rvl_decode(data: np.ndarray, out: np.ndarray) -> int:
             if val < 0:
                 return val
             prev = prev + ((val >> 1) ^ -(val & 1))
-            out[i] = np.uint16(prev & 0xFFFF)
+            out[i] = lut[prev & 0xFFFF]
             i += 1
     # the encoder pads to a whole byte with at most one zero nibble
     if nnib - q > 1 or (nnib - q == 1 and (data[nnib // 2 - 1] & 15) != 0):
@@ -585,6 +589,8 @@ def warm_up() -> None:
             ):  # bytes (read-only) and writable buffers
                 if not np.array_equal(decode_depth(payload, codec, 3, 2), img):
                     raise RuntimeError(f"depth codec {codec} self-test failed")
+                if not np.array_equal(decode_depth(payload, codec, 3, 2, 0.000125), depth_to_mm(img, 0.000125)):
+                    raise RuntimeError(f"depth codec {codec} self-test (to mm) failed")
     took_s = time.monotonic() - started_s
     # INFO only when it was a compile (seconds, once after an install): a cache load is not news
     log.log(logging.INFO if took_s > 1.0 else logging.DEBUG, "depth codec ready in %.1f s", took_s)
@@ -612,17 +618,32 @@ def check_depth_size(width: int, height: int) -> None:
 
 
 @_njit(boundscheck=False)
-def _scale_to_mm(flat: np.ndarray, factor: float, out: np.ndarray) -> None:
+def _map_through(flat: np.ndarray, lut: np.ndarray, out: np.ndarray) -> None:
     for p in range(flat.size):
-        v = np.rint(np.float64(flat[p]) * factor)
-        out[p] = np.uint16(0.0 if v < 0.0 else (65535.0 if v > 65535.0 else v))
+        out[p] = lut[flat[p]]
+
+
+IDENTITY_LUT = np.arange(65536, dtype=np.uint16)
+IDENTITY_LUT.setflags(write=False)
+
+
+@functools.lru_cache(maxsize=16)
+def mm_lut(depth_scale_m: float) -> np.ndarray:
+    """Device units -> uint16 mm for every uint16 value: ``rint(v * scale * 1000)`` clipped to 0..65535
+    (float64 product, round half to even). Read-only; one per scale, cached (a recording has one)."""
+    factor = float(depth_scale_m) * 1000.0
+    if not np.isfinite(factor):
+        raise ValueError(f"depth_scale_m={depth_scale_m!r} is not a finite number")
+    lut = np.rint(np.arange(65536, dtype=np.float64) * factor).clip(0, 65535).astype(np.uint16)
+    lut.setflags(write=False)
+    return lut
 
 
 def depth_to_mm(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
     """Depth in device units as uint16 millimetres: ``rint(depth * scale * 1000)`` clipped to 0..65535.
 
-    One pass (numba) instead of numpy's four temporaries (multiply, rint, clip, cast), with the same
-    float64 product and round-half-to-even, so the same values; a scale that is not a finite number
+    One table look-up per pixel (``mm_lut``) instead of numpy's four temporaries (multiply, rint, clip,
+    cast), with the same values; a scale that is not a finite number, or an image that is not uint16,
     takes numpy's path (whatever it gives, the same as before).
     """
     factor = float(depth_scale_m) * 1000.0
@@ -630,16 +651,20 @@ def depth_to_mm(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
         return np.rint(depth * factor).clip(0, 65535).astype(np.uint16)
     src = np.ascontiguousarray(depth)
     out = np.empty(src.shape, np.uint16)
-    _scale_to_mm(src.reshape(-1), factor, out.reshape(-1))
+    _map_through(src.reshape(-1), mm_lut(depth_scale_m), out.reshape(-1))
     return out
 
 
-def decode_depth(data: bytes, codec: str, width: int, height: int) -> np.ndarray:
+def decode_depth(data: bytes, codec: str, width: int, height: int, mm_scale_m: float | None = None) -> np.ndarray:
     """Decode a payload written by ``DepthEncoder`` back to a (height, width) uint16 image.
 
-    Raises DepthCodecError for a corrupt payload, and for a declared size past MAX_DEPTH_PIXELS before
+    With ``mm_scale_m`` (the frame's ``depth_scale_m``) the image comes in millimetres, as
+    ``depth_to_mm`` gives them, converted while decoding where the codec allows (rvl). Raises
+    DepthCodecError for a corrupt payload, and for a declared size past MAX_DEPTH_PIXELS before
     allocating anything (a 60000x60000 header would otherwise ask for 7 GB).
     """
+    if mm_scale_m is not None and (codec != "rvl" or not np.isfinite(float(mm_scale_m) * 1000.0)):
+        return depth_to_mm(decode_depth(data, codec, width, height), mm_scale_m)
     check_depth_size(width, height)
     n = width * height
     if codec == "raw":
@@ -650,7 +675,8 @@ def decode_depth(data: bytes, codec: str, width: int, height: int) -> np.ndarray
         return np.frombuffer(data, np.uint16).reshape(height, width).copy()
     if codec == "rvl":
         out = np.empty(n, np.uint16)
-        got = _rvl_decode(np.frombuffer(data, np.uint8), out)
+        got = _rvl_decode(np.frombuffer(data, np.uint8), out,
+                          IDENTITY_LUT if mm_scale_m is None else mm_lut(mm_scale_m))
         if got != n:
             raise DepthCodecError(
                 f"rvl depth payload of {len(data)} bytes does not decode to {width}x{height}: "

@@ -143,6 +143,7 @@ def export_file(
     out_dir: Path,
     include_invalid: bool = False,
     folder: Path | None = None,
+    staged: bool = False,
 ) -> ExportResult:
     """Export one recording file; frames whose joints are not all valid are skipped unless asked.
 
@@ -152,6 +153,9 @@ def export_file(
     The annotations of a file's last frames are in the next file of its rotated set when the writer
     rotated between a frame and its annotation; that file, if present, is read up to them. Every
     depth frame not exported is counted by reason in the result (and the ``.complete`` marker).
+    ``staged``: ``folder`` is a new private folder published whole by one rename afterwards (the
+    dataset build), so each image is written in place: no per-image temporary file and rename, and no
+    image of an earlier, interrupted export to keep.
     """
     if folder is None:
         folder = export_folder(src, out_dir)
@@ -175,7 +179,7 @@ def export_file(
     skipped = rejected = without_joints = yielded = timing_unlocked = 0
     folder_prefix = os.path.join(str(folder), "")
     n = 0
-    for fr in reader.iter_annotated_frames(include_rejected=True, first_of=(S.TOPIC_CALIBRATION,)):
+    for fr in reader.iter_annotated_frames(include_rejected=True, first_of=(S.TOPIC_CALIBRATION,), in_mm=True):
         if fr.source != src:
             break  # annotations come in frame order: the rest belongs to the next file
         yielded += 1
@@ -200,7 +204,10 @@ def export_file(
         target = folder_prefix + name  # str, not Path: path objects cost more per frame than the rest
         if n == 1:  # made with the first image: a file that fails to read leaves no empty folder behind
             folder.mkdir(parents=True, exist_ok=True)
-        if not os.path.exists(target):
+        if staged:
+            if not cv2.imwrite(target, fr.depth_mm):
+                raise OSError(f"could not write {target}")
+        elif not os.path.exists(target):
             tmp = f"{folder_prefix}.{name}.tmp.png"
             if not cv2.imwrite(tmp, fr.depth_mm):
                 raise OSError(f"could not write {tmp}")

@@ -181,6 +181,37 @@ def scan_records(
             yield from _scan(path, data, integ, salvage)
 
 
+def head_records(path: Path | str) -> list[Any]:
+    """The Metadata and Attachment records before the first chunk or message of an MCAP file: where the
+    writer puts the session's, read without decompressing a chunk.
+
+    Why not ``scan_records`` up to the first message: that decompresses and parses the whole first chunk
+    (~50 ms of a 24 MB demo-sized file, a fifth of an export's per-frame overhead). Stops quietly at the
+    first record whose framing is wrong (a damaged head): callers fall back to the summary, then to a
+    full scan.
+    """
+    out: list[Any] = []
+    with open(path, "rb") as f:
+        if f.read(MAGIC_SIZE) != MCAP_MAGIC:
+            raise RecordingError(f"{path} is not an MCAP file (bad magic)")
+        size = os.fstat(f.fileno()).st_size
+        pos = MAGIC_SIZE
+        while pos + _RECORD_HEADER.size <= size:
+            op, length = _RECORD_HEADER.unpack(f.read(_RECORD_HEADER.size))
+            body_start = pos + _RECORD_HEADER.size
+            if op in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.DATA_END, Opcode.FOOTER) or body_start + length > size:
+                break
+            if op in (Opcode.METADATA, Opcode.ATTACHMENT):
+                try:
+                    out.append(_parse(op, ReadDataStream(io.BytesIO(f.read(length))), length))
+                except Exception:  # noqa: BLE001 - a damaged head: the caller's fallbacks decide
+                    break
+            else:
+                f.seek(body_start + length)
+            pos = body_start + length
+    return out
+
+
 def _scan(path: Path, data: Any, integ: Integrity, salvage: bool) -> Iterator[Any]:
     view = memoryview(data)
     try:
@@ -474,6 +505,9 @@ def rotated_set(path: Path | str) -> list[Path]:
     return [first, *rest]
 
 
+MM_SCALE_M = 0.001  # depth_scale_m of an image in millimetres
+
+
 @dataclass(slots=True)
 class AnnotatedFrame:
     """One depth frame with its annotation, as the dataset build step consumes it."""
@@ -487,7 +521,10 @@ class AnnotatedFrame:
 
     @property
     def depth_mm(self) -> np.ndarray:
-        """Depth in millimetres as uint16 (rounded; 0 = no measurement)."""
+        """Depth in millimetres as uint16 (rounded; 0 = no measurement): ``depth`` itself when the frame
+        was read in mm (``iter_annotated_frames(in_mm=True)``)."""
+        if self.depth_scale_m == MM_SCALE_M and self.depth.dtype == np.uint16:
+            return self.depth  # rint(v * 0.001 * 1000.0) == v for every uint16 v: nothing to convert
         return depth_to_mm(self.depth, self.depth_scale_m)
 
 
@@ -602,7 +639,7 @@ class RecordingReader:
     def read_session(self) -> Any:
         """The ``writer.SessionInfo`` of the recording (metadata + attachments of its first file).
 
-        Reads only up to the first message when the metadata comes first (as the writer puts it); a valid
+        Reads only the records before the first chunk when the metadata comes first (as the writer puts it); a valid
         MCAP file whose metadata follows its messages is read through its summary's metadata and attachment
         indexes (FORMAT.md: a reader must not assume the order).
         """
@@ -610,13 +647,11 @@ class RecordingReader:
 
         meta: dict[str, str] = {}
         attachments: dict[str, tuple[str, bytes]] = {}
-        for rec in scan_records(self.paths[0]):
+        for rec in head_records(self.paths[0]):
             if isinstance(rec, Metadata) and rec.name == "session":
                 meta = dict(rec.metadata)
             elif isinstance(rec, Attachment):
                 attachments[rec.name] = (rec.media_type, rec.data)
-            elif isinstance(rec, Message):
-                break
         if not meta:
             indexed_meta, indexed_att = _metadata_from_summary(self.paths[0])
             meta = dict(indexed_meta.get("session", {}))
@@ -638,17 +673,15 @@ class RecordingReader:
         """Fill ``metadata`` and ``attachments`` from the first file's head, without reading its messages.
 
         The writer puts the session metadata and the attachments right after the header, before the
-        first chunk, so this stops at the first message (one chunk decompressed instead of the whole
-        file, as a pass of ``iter_encoded`` would). Existing entries are kept (``setdefault``, as
+        first chunk, so this reads the records before it (no chunk decompressed, where a pass of
+        ``iter_encoded`` would decompress the whole file). Existing entries are kept (``setdefault``, as
         ``iter_encoded`` does); ``integrity`` is not touched (the head is not a check of the file).
         """
-        for rec in scan_records(self.paths[0]):
+        for rec in head_records(self.paths[0]):
             if isinstance(rec, Metadata):
                 self.metadata.setdefault(rec.name, rec.metadata)
             elif isinstance(rec, Attachment):
                 self.attachments.setdefault(rec.name, rec.data)
-            elif isinstance(rec, Message):
-                break
         if "session" not in self.metadata:  # metadata after the messages: the summary indexes it
             indexed_meta, indexed_att = _metadata_from_summary(self.paths[0])
             for name, values in indexed_meta.items():
@@ -683,7 +716,7 @@ class RecordingReader:
 
     # ------------------------------------------------------------------ annotated frames
     def iter_annotated_frames(
-        self, include_rejected: bool = False, first_of: Iterable[str] = ()
+        self, include_rejected: bool = False, first_of: Iterable[str] = (), in_mm: bool = False
     ) -> Iterator[AnnotatedFrame]:
         """Depth + annotation pairs (joined by depth sequence across the files), in annotation order.
 
@@ -696,7 +729,9 @@ class RecordingReader:
         it in words. ``first_of``: other topics whose first message in each file is kept in
         ``self.first_messages[(file, topic)]`` on the way (``export`` takes /camera/calibration from the
         same pass instead of a second read of the file); complete for a file once a frame of a later
-        file has been yielded, or the iteration has ended.
+        file has been yielded, or the iteration has ended. ``in_mm``: each frame's ``depth`` in mm
+        (``depth_scale_m`` 0.001, the values ``depth_mm`` would give, converted while decoding: what
+        ``export`` writes). An image is decoded when its meta joins it (rejected frames never are).
         """
         extra = set(first_of)
         first = self.first_messages = {}
@@ -712,8 +747,8 @@ class RecordingReader:
             tuple[Path, int], Any
         ] = {}  # (file, log_time) -> DepthFrameMeta
         pending_img: dict[
-            tuple[Path, int], np.ndarray
-        ] = {}  # (file, log_time) -> depth
+            tuple[Path, int], tuple[np.ndarray, float | None, str, Any]
+        ] = {}  # (file, log_time) -> (depth, the mm scale it was decoded with, topic, image message)
         by_seq: dict[
             int, tuple[int, Any, np.ndarray, Path]
         ] = {}  # sequence -> (log_time, meta, depth, file)
@@ -729,8 +764,11 @@ class RecordingReader:
                 pending_meta[(path, t)] = msg
                 per_file[path] += 1
             elif topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
+                # decoded on arrival, so a bad image is counted even when its meta never comes; in mm
+                # with the scale the compressed image carries (checked against its meta's at the join)
+                scale = float(msg.depth_scale_m) if in_mm and topic == S.TOPIC_DEPTH_COMPRESSED else None
                 try:
-                    pending_img[(path, t)] = _depth_image(topic, msg)
+                    pending_img[(path, t)] = (_depth_image(topic, msg, scale), scale, topic, msg)
                 except DepthCodecError as exc:  # e.g. a salvaged message: flag, count, go on
                     stats["frames_undecodable"] += 1
                     self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
@@ -747,20 +785,23 @@ class RecordingReader:
             # join whatever is complete
             for key in [k for k in pending_meta if k in pending_img]:
                 meta = pending_meta.pop(key)
+                depth, scale, img_topic, img = pending_img.pop(key)
                 if meta.sequence in rejected:
                     rejected.discard(meta.sequence)
-                    pending_img.pop(key)
                     continue
+                if in_mm and scale != meta.depth_scale_m:  # the frame's scale is its meta's (as depth_mm uses)
+                    depth = (depth_to_mm(depth, meta.depth_scale_m) if scale is None
+                             else _depth_image(img_topic, img, meta.depth_scale_m))
                 if meta.sequence in by_seq:
                     stats["frames_without_annotation"] += (
                         1  # sequence restarted (reconnect)
                     )
-                by_seq[meta.sequence] = (key[1], meta, pending_img.pop(key), key[0])
+                by_seq[meta.sequence] = (key[1], meta, depth, key[0])
             for seq in [k for k in waiting_ann if k in by_seq]:
                 _t_ann, ann = waiting_ann.pop(seq)
                 log_t, meta, depth, src = by_seq.pop(seq)
                 stats["frames"] += 1
-                yield AnnotatedFrame(depth, meta.depth_scale_m, meta, ann, src, log_t)
+                yield AnnotatedFrame(depth, MM_SCALE_M if in_mm else meta.depth_scale_m, meta, ann, src, log_t)
             if (
                 len(by_seq) > 4096
             ):  # frames never annotated (service stopped sync): bound memory
@@ -960,11 +1001,13 @@ def _matches(topic: str, wanted: set[str]) -> bool:
     return any(w.endswith("*") and topic.startswith(w[:-1]) for w in wanted)
 
 
-def _depth_image(topic: str, msg: Any) -> np.ndarray:
-    """The depth image of a /camera/depth/compressed or /camera/depth message; DepthCodecError if bad."""
+def _depth_image(topic: str, msg: Any, mm_scale_m: float | None = None) -> np.ndarray:
+    """The depth image of a /camera/depth/compressed or /camera/depth message, in mm when ``mm_scale_m``
+    (the frame's depth_scale_m) is given; DepthCodecError if bad."""
     if topic == S.TOPIC_DEPTH_COMPRESSED:
-        return decode_depth(msg.data, msg.codec, msg.width, msg.height)
-    return _raw_image_array(msg)
+        return decode_depth(msg.data, msg.codec, msg.width, msg.height, mm_scale_m)
+    raw = _raw_image_array(msg)
+    return raw if mm_scale_m is None else depth_to_mm(raw, mm_scale_m)
 
 
 def _raw_image_array(msg: Any) -> np.ndarray:
