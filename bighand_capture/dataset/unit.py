@@ -173,12 +173,18 @@ def _reannotation_record(r: Reannotation) -> dict[str, Any]:
             "sync_mode": r.sync_mode}
 
 
-def _files_record(folder: Path) -> dict[str, dict[str, Any]]:
-    """Every file of a built folder but its marker, by name: SHA-256 and size in bytes."""
+def _files_record(folder: Path, known: dict[str, tuple[str, int]] | None = None) -> dict[str, dict[str, Any]]:
+    """Every file of a built folder but its marker, by name: SHA-256 and size in bytes (``known``: the
+    hashes of files taken from their bytes as they were written, not read back)."""
+    known = known or {}
     out = {}
     for name in sorted(e.name for e in os.scandir(folder) if e.is_file() and e.name != COMPLETE_MARKER):
-        p = folder / name
-        out[name] = {"sha256": file_sha256(p), "bytes": p.stat().st_size}
+        if name in known:
+            digest, size = known[name]
+        else:
+            p = folder / name
+            digest, size = file_sha256(p), p.stat().st_size
+        out[name] = {"sha256": digest, "bytes": size}
     return out
 
 
@@ -215,6 +221,7 @@ def _build(unit: WorkUnit, tmp: Path) -> UnitResult:
     staged.mkdir(parents=True)
     try:
         problems: list[str] = []
+        image_hashes: dict[str, tuple[str, int]] = {}
         if unit.kind == "replay":
             res = _replay(unit, first, staged / f"{first.stem}.mcap", tmp / "options")
             rec: dict[str, Any] = {"format": COMPLETE_FORMAT, "kind": "replay",
@@ -233,6 +240,7 @@ def _build(unit: WorkUnit, tmp: Path) -> UnitResult:
                 src.parent.mkdir()
                 _replay(unit, first, src, tmp / "options")
             res = export_file(src, staged.parent, unit.include_invalid, folder=staged, staged=True)
+            image_hashes = res.image_hashes
             problems = [p.replace(str(src), unit.source) for p in res.problems]
             rec = json.loads((staged / COMPLETE_MARKER).read_text())
             if storage.local_path(unit.source) is None or unit.reannotation.asked():
@@ -245,7 +253,7 @@ def _build(unit: WorkUnit, tmp: Path) -> UnitResult:
                 rec["next_file"] = _identity(unit.next_file, nxt)
         if unit.reannotation.asked():
             rec["reannotated"] = _reannotation_record(unit.reannotation)
-        rec["files"] = _files_record(staged)
+        rec["files"] = _files_record(staged, image_hashes)
         marker = staged / COMPLETE_MARKER
         marker.write_text(json.dumps(rec, indent=2) + "\n")
         if storage.read_text(storage.join(unit.output, COMPLETE_MARKER)) is not None:

@@ -20,10 +20,11 @@ file that cannot be read leaves no folder behind; one with nothing to export get
 from __future__ import annotations
 
 import datetime
+import functools
 import hashlib
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -63,6 +64,8 @@ class ExportResult:
     without_joints: int = 0  # accepted by sync but no joints (IK did not run)
     without_annotation: int = 0  # depth frames in the file with no annotation at all
     timing_unlocked: int = 0  # exported, but annotated while a clock model was not yet locked
+    # staged exports: each image's SHA-256 (hex) and size in bytes, taken from the bytes as written
+    image_hashes: dict[str, tuple[str, int]] = field(default_factory=dict)
 
 
 def _next_in_set(src: Path) -> Path:
@@ -178,6 +181,7 @@ def export_file(
     frame_lines: list[str] = []
     skipped = rejected = without_joints = yielded = timing_unlocked = 0
     folder_prefix = os.path.join(str(folder), "")
+    image_hashes: dict[str, tuple[str, int]] = {}
     n = 0
     for fr in reader.iter_annotated_frames(include_rejected=True, first_of=(S.TOPIC_CALIBRATION,), in_mm=True):
         if fr.source != src:
@@ -204,9 +208,13 @@ def export_file(
         target = folder_prefix + name  # str, not Path: path objects cost more per frame than the rest
         if n == 1:  # made with the first image: a file that fails to read leaves no empty folder behind
             folder.mkdir(parents=True, exist_ok=True)
-        if staged:
-            if not cv2.imwrite(target, fr.depth_mm):
-                raise OSError(f"could not write {target}")
+        if staged:  # hashed from the encoded bytes, not read back from the disk for the marker
+            ok, png = cv2.imencode(".png", fr.depth_mm)
+            if not ok:
+                raise OSError(f"could not encode {target}")
+            with open(target, "wb") as f:
+                f.write(png)
+            image_hashes[name] = (hashlib.sha256(png).hexdigest(), len(png))
         elif not os.path.exists(target):
             tmp = f"{folder_prefix}.{name}.tmp.png"
             if not cv2.imwrite(tmp, fr.depth_mm):
@@ -265,14 +273,20 @@ def export_file(
         without_joints,
         without_annotation,
         timing_unlocked,
+        image_hashes,
     )
 
 
+@functools.lru_cache(maxsize=4)
+def _utc_second(sec: int) -> str:
+    return datetime.datetime.fromtimestamp(sec, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
+
+
 def _utc(realtime_ns: int) -> str:
-    """CLOCK_REALTIME ns as ISO 8601 UTC with microseconds (e.g. 2026-12-18T17:33:13.123456Z)."""
+    """CLOCK_REALTIME ns as ISO 8601 UTC with microseconds (e.g. 2026-12-18T17:33:13.123456Z); the
+    second's text is formatted once for its 60 frames."""
     sec, ns = divmod(realtime_ns, 1_000_000_000)  # whole seconds: no float rounding of the microseconds
-    t = datetime.datetime.fromtimestamp(sec, datetime.timezone.utc).replace(microsecond=ns // 1000)
-    return t.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+    return f"{_utc_second(sec)}.{ns // 1000:06d}Z"
 
 
 def _atomic_write(path: Path, text: str) -> None:
