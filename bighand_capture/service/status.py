@@ -56,10 +56,17 @@ class Thresholds:
 
 
 class RateMeter:
-    """Events per second over a sliding window (thread-safe enough: one writer, readers copy)."""
+    """Events per second over a sliding window (thread-safe enough: one writer, readers copy).
 
-    def __init__(self, window_s: float = 2.0) -> None:
+    The rate is counted up to the newest event, not up to the moment of asking, while that event is
+    recent (``quiet_ns``): a reader thread that the scheduler kept off the CPU for a few tens of ms when the
+    status was taken had delivered on time, and counting the wait made a 720 Hz unit read 698 Hz (amber in
+    the soak on a loaded machine). A device silent for longer is counted up to now, so its rate falls.
+    """
+
+    def __init__(self, window_s: float = 2.0, quiet_ns: int = 250_000_000) -> None:
         self.window_ns = int(window_s * 1e9)
+        self.quiet_ns = int(quiet_ns)
         self._times: deque[tuple[int, int]] = deque()
         self._lock = threading.Lock()
 
@@ -78,7 +85,9 @@ class RateMeter:
                 self._times.popleft()
             if len(self._times) < 2:
                 return 0.0
-            span = max(now - self._times[0][0], 1)
+            newest = self._times[-1][0]
+            end = newest if now - newest <= self.quiet_ns else now
+            span = max(end - self._times[0][0], 1)
             total = sum(n for _, n in self._times) - self._times[0][1]
         return total * 1e9 / span
 
