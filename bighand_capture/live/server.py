@@ -49,7 +49,7 @@ TOPICS = (
     S.TOPIC_MARKERS,
 )
 LATCHED = (S.TOPIC_CALIBRATION, S.TOPIC_DEPTH_PREVIEW_CALIBRATION, S.TOPIC_TF)
-DEPTH_TOPICS = (S.TOPIC_DEPTH_PREVIEW, S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH)
+FULL_DEPTH_TOPICS = (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH)
 RESULT_TOPICS = (S.TOPIC_ANNOTATION, S.TOPIC_SKELETON)
 
 
@@ -162,9 +162,22 @@ class LiveServer:
 
     def put_depth(self, frame: DepthFrame, fed: frozenset[str] = frozenset()) -> bool:
         """A depth frame from the camera reader (the array is not modified after; not copied). ``fed``: the
-        topics the recording publishes for this frame itself (``publish``): not encoded again here."""
-        topics = DEPTH_TOPICS if not fed else tuple(t for t in DEPTH_TOPICS if t not in fed)
-        return self._put("depth", topics, (frame, fed))
+        topics the recording publishes for this frame itself (``publish``): not encoded again here.
+
+        The preview's schedule is kept here, on the camera's thread: a client that watches only the preview
+        (the shipped layout) has a frame queued at the preview rate, not at the camera's."""
+        wanted = self.wanted
+        preview = False
+        if S.TOPIC_DEPTH_PREVIEW in wanted:
+            due, capture_ns = self._next_preview_ns, frame.host_ns
+            if due is None or capture_ns >= due:
+                # the schedule advances by whole periods (not from this frame): preview_hz on average
+                period = self._preview_period_ns
+                self._next_preview_ns = capture_ns + period if due is None else max(due + period, capture_ns - period)
+                preview = True
+        if not preview and not any(t in wanted and t not in fed for t in FULL_DEPTH_TOPICS):
+            return True  # nobody looks at this frame: nothing queued, nothing encoded
+        return self.queue.put(("depth", (frame, fed, preview)))
 
     def put_results(self, results: list[Any], fed: frozenset[str] = frozenset()) -> bool:
         """The sync thread's results; the frame results feed /hand/annotation and /hand/skeleton (``fed``:
@@ -241,7 +254,7 @@ class LiveServer:
         if S.TOPIC_TF in topics:
             self._log(S.TOPIC_TF, M.transforms(t, [tracker_transform(cal)]), t)
 
-    def _on_depth(self, frame: DepthFrame, fed: frozenset[str]) -> None:
+    def _on_depth(self, frame: DepthFrame, fed: frozenset[str], preview: bool) -> None:
         if frame.depth.shape != (frame.height, frame.width):
             raise ValueError(f"depth frame {frame.sequence}: image {frame.depth.shape} is not "
                              f"({frame.height}, {frame.width})")
@@ -253,11 +266,7 @@ class LiveServer:
                                                                    frame, capture_ns), t)
         if S.TOPIC_DEPTH not in fed and ch[S.TOPIC_DEPTH].has_sinks():
             self._log(S.TOPIC_DEPTH, M.raw_depth(self._encoders[S.TOPIC_DEPTH], frame, t), t)
-        due = self._next_preview_ns
-        if ch[S.TOPIC_DEPTH_PREVIEW].has_sinks() and (due is None or capture_ns >= due):
-            # the schedule advances by whole periods (not from this frame): preview_hz on average, not fewer
-            period = self._preview_period_ns
-            self._next_preview_ns = capture_ns + period if due is None else max(due + period, capture_ns - period)
+        if preview and ch[S.TOPIC_DEPTH_PREVIEW].has_sinks():
             self._log(S.TOPIC_DEPTH_PREVIEW, M.depth_preview(frame, t, self.config.preview_downsample), t)
 
     def _on_results(self, frames: list[FrameResult], fed: frozenset[str]) -> None:

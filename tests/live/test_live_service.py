@@ -8,9 +8,11 @@ service's encoder. Only loopback addresses; port 0 takes a free port.
 
 from __future__ import annotations
 
+import errno
 import json
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -180,8 +182,25 @@ def test_service_starts_and_stops_cleanly_with_the_server_on(tmp_path: Path) -> 
         while True:
             c.recv()
     c.close()
-    with socket.socket() as s:  # the port is free again
-        s.bind(("127.0.0.1", port))
+    assert listener_gone(port)  # the port is free again
+
+
+def listener_gone(port: int, timeout_s: float = 30.0) -> bool:
+    """Whether ``port`` can be bound again within ``timeout_s``: foxglove-sdk closes its listener on its
+    own runtime after ``stop()`` returns, and the connection the server closed sits in TIME_WAIT on the
+    port (SO_REUSEADDR allows that, never a listener still bound). A single bind without it failed this
+    test once, in a run of tests/live beside a soak."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+                return True
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE or time.monotonic() > deadline:
+                    raise
+        time.sleep(0.02)
 
 
 def test_live_is_off_unless_enabled(tmp_path: Path) -> None:
