@@ -46,6 +46,16 @@ def annotations(path: Path) -> list[tuple[int, bytes]]:
     return [(t, m.SerializeToString()) for _, t, m, _ in RecordingReader(path).iter_messages(["/hand/annotation"])]
 
 
+def faulted_take(service_built: Any, faults: Any, session: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A take of the whole mock session with ``faults`` injected: (the service status at its end, the stop
+    summary)."""
+    built = service_built(faults=faults)
+    built.service.handle({"cmd": "record.start", "subject": "s01", "session": session})
+    play_to_end(built)
+    st = built.service.status()
+    return st, built.pipeline.stop_recording()
+
+
 @pytest.fixture
 def service_built(make_config):
     built_list: list[Built] = []
@@ -162,12 +172,7 @@ def test_unplug_replug_gap_is_marked_and_recording_goes_on(service_built) -> Non
 
 def test_a_camera_stall_is_flagged_counted_marked_and_replayed(service_built) -> None:
     # the camera sends nothing for a second and then goes on numbering its frames as if nothing happened
-    built = service_built(faults=lambda w: w.stall(at_s=1.5, duration_s=1.0))
-    p = built.pipeline
-    built.service.handle({"cmd": "record.start", "subject": "s01", "session": "stall"})
-    play_to_end(built)
-    st = built.service.status()
-    summary = p.stop_recording()
+    st, summary = faulted_take(service_built, lambda w: w.stall(at_s=1.5, duration_s=1.0), "stall")
     camera = {d["name"]: d for d in st["devices"]}["camera"]
     assert camera["gaps"] == 1 and camera["drops"] == 0
     assert 1000 <= camera["longest_gap_ms"] <= 1050
@@ -188,12 +193,8 @@ def test_a_camera_stall_is_flagged_counted_marked_and_replayed(service_built) ->
 
 
 def test_unhealthy_sensor_flags_its_frames(service_built) -> None:
-    built = service_built(faults=lambda w: w.sensor_flags(0, 1, SensorFlags.NOT_ATTACHED, at_s=1.0, duration_s=0.5))
-    p = built.pipeline
-    built.service.handle({"cmd": "record.start", "subject": "s01", "session": "unhealthy"})
-    play_to_end(built)
-    st = built.service.status()
-    summary = p.stop_recording()
+    st, summary = faulted_take(service_built, lambda w: w.sensor_flags(0, 1, SensorFlags.NOT_ATTACHED, at_s=1.0,
+                                                                    duration_s=0.5), "unhealthy")
     s2 = {s["name"]: s for s in st["sensors"]}["S2"]
     assert s2["unhealthy_records"] > 300  # 0.5 s at 720 Hz
     assert st["sync"]["rejected"]["sensor_unhealthy"] >= 25
