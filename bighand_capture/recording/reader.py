@@ -731,7 +731,9 @@ class RecordingReader:
         same pass instead of a second read of the file); complete for a file once a frame of a later
         file has been yielded, or the iteration has ended. ``in_mm``: each frame's ``depth`` in mm
         (``depth_scale_m`` 0.001, the values ``depth_mm`` would give, converted while decoding: what
-        ``export`` writes). An image is decoded when its meta joins it (rejected frames never are).
+        ``export`` writes). Each image is decoded as its frame is yielded (one frame's image in memory at
+        a time, still in the CPU's cache when the consumer takes it); images of frames not yielded are
+        decoded when given up, so a bad one is counted (``frames_undecodable``) whatever became of it.
         """
         extra = set(first_of)
         first = self.first_messages = {}
@@ -747,15 +749,26 @@ class RecordingReader:
             tuple[Path, int], Any
         ] = {}  # (file, log_time) -> DepthFrameMeta
         pending_img: dict[
-            tuple[Path, int], tuple[np.ndarray, float | None, str, Any]
-        ] = {}  # (file, log_time) -> (depth, the mm scale it was decoded with, topic, image message)
+            tuple[Path, int], tuple[str, Any]
+        ] = {}  # (file, log_time) -> (topic, image message), decoded when its frame is yielded
         by_seq: dict[
-            int, tuple[int, Any, np.ndarray, Path]
-        ] = {}  # sequence -> (log_time, meta, depth, file)
+            int, tuple[int, Any, tuple[str, Any], Path]
+        ] = {}  # sequence -> (log_time, meta, (topic, image message), file)
         waiting_ann: dict[int, tuple[int, FrameAnnotation]] = {}
         rejected: set[int] = (
             set()
         )  # sequences whose rejected annotation came before the frame
+
+        def decoded(img: tuple[str, Any], scale_m: float | None, path: Path, t: int) -> np.ndarray | None:
+            """The image, or None when it does not decode (flagged and counted: a salvaged message, say)."""
+            topic, msg = img
+            try:
+                return _depth_image(topic, msg, scale_m)
+            except DepthCodecError as exc:
+                stats["frames_undecodable"] += 1
+                self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
+                return None
+
         for topic, t, msg, path in self.iter_messages(topics):
             if topic in extra:
                 first.setdefault((path, topic), msg)
@@ -764,20 +777,18 @@ class RecordingReader:
                 pending_meta[(path, t)] = msg
                 per_file[path] += 1
             elif topic in (S.TOPIC_DEPTH_COMPRESSED, S.TOPIC_DEPTH):
-                # decoded on arrival, so a bad image is counted even when its meta never comes; in mm
-                # with the scale the compressed image carries (checked against its meta's at the join)
-                scale = float(msg.depth_scale_m) if in_mm and topic == S.TOPIC_DEPTH_COMPRESSED else None
-                try:
-                    pending_img[(path, t)] = (_depth_image(topic, msg, scale), scale, topic, msg)
-                except DepthCodecError as exc:  # e.g. a salvaged message: flag, count, go on
-                    stats["frames_undecodable"] += 1
-                    self._flag_undecodable(path, f"depth image on {topic} at log time {t} ns not decodable: {exc}")
+                # decoded when its frame is yielded, straight into the consumer's hands (the image of a frame
+                # that is not yielded is decoded when it is given up, so a bad one is still counted)
+                pending_img[(path, t)] = (topic, msg)
             elif topic == S.TOPIC_ANNOTATION:
                 ann = S.annotation_from_proto(msg)
                 if ann.sync_class == "rejected" and not include_rejected:
                     stats["rejected_skipped"] += 1
-                    if by_seq.pop(ann.depth_sequence, None) is None:
+                    gone = by_seq.pop(ann.depth_sequence, None)
+                    if gone is None:
                         rejected.add(ann.depth_sequence)
+                    else:
+                        decoded(gone[2], None, gone[3], gone[0])
                     continue
                 if ann.depth_sequence in waiting_ann:
                     stats["annotations_without_frame"] += 1  # replaced by a newer one
@@ -785,28 +796,34 @@ class RecordingReader:
             # join whatever is complete
             for key in [k for k in pending_meta if k in pending_img]:
                 meta = pending_meta.pop(key)
-                depth, scale, img_topic, img = pending_img.pop(key)
+                img = pending_img.pop(key)
                 if meta.sequence in rejected:
                     rejected.discard(meta.sequence)
+                    decoded(img, None, key[0], key[1])
                     continue
-                if in_mm and scale != meta.depth_scale_m:  # the frame's scale is its meta's (as depth_mm uses)
-                    depth = (depth_to_mm(depth, meta.depth_scale_m) if scale is None
-                             else _depth_image(img_topic, img, meta.depth_scale_m))
                 if meta.sequence in by_seq:
                     stats["frames_without_annotation"] += (
                         1  # sequence restarted (reconnect)
                     )
-                by_seq[meta.sequence] = (key[1], meta, depth, key[0])
+                    old = by_seq[meta.sequence]
+                    decoded(old[2], None, old[3], old[0])
+                by_seq[meta.sequence] = (key[1], meta, img, key[0])
             for seq in [k for k in waiting_ann if k in by_seq]:
                 _t_ann, ann = waiting_ann.pop(seq)
-                log_t, meta, depth, src = by_seq.pop(seq)
+                log_t, meta, img, src = by_seq.pop(seq)
+                depth = decoded(img, meta.depth_scale_m if in_mm else None, src, log_t)
+                if depth is None:  # the annotation has no frame to go with, the frame no image
+                    stats["annotations_without_frame"] += 1
+                    stats["frames_without_annotation"] += 1
+                    continue
                 stats["frames"] += 1
                 yield AnnotatedFrame(depth, MM_SCALE_M if in_mm else meta.depth_scale_m, meta, ann, src, log_t)
             if (
                 len(by_seq) > 4096
             ):  # frames never annotated (service stopped sync): bound memory
                 for key in sorted(by_seq, key=lambda k: by_seq[k][0])[:1024]:
-                    del by_seq[key]
+                    log_t, _meta, img, src = by_seq.pop(key)
+                    decoded(img, None, src, log_t)
                     stats["frames_without_annotation"] += 1
             if (
                 len(waiting_ann) > 4096
@@ -816,6 +833,10 @@ class RecordingReader:
                     stats["annotations_without_frame"] += 1
             if len(rejected) > 4096:
                 rejected.clear()
+        for log_t, _meta, img, src in by_seq.values():  # never annotated: still checked
+            decoded(img, None, src, log_t)
+        for (src, log_t), img in pending_img.items():  # never joined by a meta: still checked
+            decoded(img, None, src, log_t)
         stats["frames_without_annotation"] += len(by_seq) + len(pending_meta)
         stats["annotations_without_frame"] += len(waiting_ann)
 
