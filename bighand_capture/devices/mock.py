@@ -496,7 +496,6 @@ class MockDepthSource(DepthSource):
         self._unplugged = False
         self._last_seq: int | None = None
         self._stall = StallDetector()
-        self.stalls = 0
 
     def open(self) -> None:
         self.world.start()
@@ -521,8 +520,7 @@ class MockDepthSource(DepthSource):
             frame.dropped_before = frame.sequence - self._last_seq - 1
             frame.flags |= FrameFlags.DROPPED_BEFORE
         self._last_seq = frame.sequence
-        if self._stall.check(frame, self.expected_hz):
-            self.stalls += 1
+        self._stall.check(frame, self.expected_hz)
         return frame
 
     def close(self) -> None:

@@ -20,7 +20,6 @@ the reader can read.
 from __future__ import annotations
 
 import functools
-
 import logging
 import time
 

@@ -208,18 +208,19 @@ def export_file(
         target = folder_prefix + name  # str, not Path: path objects cost more per frame than the rest
         if n == 1:  # made with the first image: a file that fails to read leaves no empty folder behind
             folder.mkdir(parents=True, exist_ok=True)
-        if staged:  # hashed from the encoded bytes, not read back from the disk for the marker
+        if staged or not os.path.exists(target):
             ok, png = cv2.imencode(".png", fr.depth_mm)
             if not ok:
                 raise OSError(f"could not encode {target}")
-            with open(target, "wb") as f:
+            # in a staged folder in place; else through a temporary name, so a killed export leaves no
+            # half-written image under a final name
+            written = target if staged else f"{folder_prefix}.{name}.tmp.png"
+            with open(written, "wb") as f:
                 f.write(png)
-            image_hashes[name] = (hashlib.sha256(png).hexdigest(), len(png))
-        elif not os.path.exists(target):
-            tmp = f"{folder_prefix}.{name}.tmp.png"
-            if not cv2.imwrite(tmp, fr.depth_mm):
-                raise OSError(f"could not write {tmp}")
-            os.replace(tmp, target)
+            if staged:  # the marker's hash, from the bytes written, not read back from the disk
+                image_hashes[name] = (hashlib.sha256(png).hexdigest(), len(png))
+            else:
+                os.replace(written, target)
         joints = np.asarray(ann.joints_camera_mm, np.float64).reshape(-1).tolist()
         lines.append(name + "\t" + "\t".join(map(_JOINT_FORMAT, joints)))
         capture_ns = int(fr.meta.capture_ns)

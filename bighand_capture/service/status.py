@@ -152,8 +152,9 @@ def assess(status: dict[str, Any], th: Thresholds = Thresholds()) -> list[dict[s
             add(AMBER, f"devices.{name}.drops", f"{name} lost {recent} record(s)/frame(s) in the last 10 s "
                                                 f"({dev.get('drops')} in all)")
         if dev.get("gaps_recent"):
-            add(AMBER, f"devices.{name}.gaps", f"{name} delivered nothing for {dev.get('longest_gap_ms')} ms at most "
-                                               f"({dev['gaps_recent']} gap(s) in the last 10 s, {dev.get('gaps')} in all)")
+            add(AMBER, f"devices.{name}.gaps", f"{name} delivered nothing for a while: {dev['gaps_recent']} gap(s) in "
+                                               f"the last 10 s ({dev.get('gaps')} in all, the longest "
+                                               f"{dev.get('longest_gap_ms')} ms)")
     for s in status.get("sensors", []):
         name = s.get("name", "?")
         if s.get("attached") is False:

@@ -201,6 +201,7 @@ class RealSenseReader(DepthReader):
         self._profile: Any = None
         self._seq = SequenceTracker(64)
         self._stall = StallDetector()
+        self._stream_fps = 0.0
         self.depth_scale_m = 0.001
         self.device_name = ""
         self.serial = ""
@@ -251,6 +252,7 @@ class RealSenseReader(DepthReader):
         self.serial = _info(rs, self._device, "serial_number") or ""
         self.firmware = _info(rs, self._device, "firmware_version") or ""
         self._sensor, self._profile = self._choose_profile()
+        self._stream_fps = float(self.fps or self._profile.fps())  # the stall check's frame interval
         try:
             scale = float(self._sensor.as_depth_sensor().get_depth_scale())
         except RuntimeError:
@@ -460,8 +462,7 @@ class RealSenseReader(DepthReader):
             df.flags |= FrameFlags.DROPPED_BEFORE
             df.dropped_before = dropped
             self.stats.drops += dropped
-        fps = self.fps or (self._profile.fps() if self._profile is not None else 0)
-        if self._stall.check(df, fps):
+        if self._stall.check(df, self._stream_fps):
             self.stats.stalls += 1
         self.stats.frames += 1
         return df
